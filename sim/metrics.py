@@ -1,0 +1,134 @@
+"""Centres of pressure and what a run did: final values, peaks, settling, foot-edge events.
+
+Shared by the linear and the MuJoCo simulators so both report the same fields.
+Sign conventions: x forward; θ > 0 leans forward; τ_i > 0 is an ankle torque on the body
+pushing it forward. A foot in equilibrium carries -τ_i about the ankle, which the floor
+balances by moving that foot's CoP to x_i = -τ_i / F_i (F_i its vertical load), so the
+forward lean resisted by τ < 0 puts the CoP in front of the ankle, as in a person.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FALL_ANGLE = 0.35  # rad (20°): past this lean the body is falling and the linear model is void
+
+
+def foot_names(feet: int) -> list[str]:
+    return ["left", "right"] if feet == 2 else [str(i + 1) for i in range(feet)]
+
+
+def cop_from_torque(tau: np.ndarray, load: np.ndarray | float) -> np.ndarray:
+    """CoP forward of the ankle, m, of a foot applying ankle torque ``tau`` under ``load`` N."""
+    return -np.asarray(tau) / load
+
+
+def joint_cop(cop: np.ndarray, load: np.ndarray) -> np.ndarray:
+    """Load-weighted mean of the feet's CoPs (the ZMP of the feet together), m."""
+    load = np.broadcast_to(load, cop.shape)
+    total = load.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total > 0, (cop * load).sum(axis=-1) / np.where(total > 0, total, 1), np.nan)
+
+
+@dataclass(frozen=True)
+class Run:
+    """Time series of one simulation; arrays over time t [T], per-foot arrays [T, feet]."""
+
+    t: np.ndarray  # s
+    theta: np.ndarray  # rad
+    theta_dot: np.ndarray  # rad/s
+    tau: np.ndarray  # applied ankle torque, N m
+    cop: np.ndarray  # per-foot CoP forward of its ankle, m
+    cop_joint: np.ndarray  # m
+    load: np.ndarray  # vertical load per foot, N
+    integrators: np.ndarray  # a_i, N m s
+    foot_length: float  # m; ankle at mid-foot
+    events: list[dict] = field(default_factory=list)  # {"t", "kind", "foot"}
+    extra_series: dict = field(default_factory=dict)  # engine-specific, e.g. contact states
+
+    @property
+    def feet(self) -> int:
+        return self.tau.shape[1]
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """Named 1-D series: θ, θ̇, τ and CoP per foot, joint CoP."""
+        out = {"theta": self.theta, "theta_dot": self.theta_dot}
+        for i, name in enumerate(foot_names(self.feet)):
+            out[f"tau_{name}"] = self.tau[:, i]
+        for i, name in enumerate(foot_names(self.feet)):
+            out[f"cop_{name}"] = self.cop[:, i]
+        out["cop_joint"] = self.cop_joint
+        if self.feet == 2:
+            out["tau_diff"] = self.tau[:, 0] - self.tau[:, 1]
+            out["tau_sum"] = self.tau[:, 0] + self.tau[:, 1]
+            out["cop_diff"] = self.cop[:, 0] - self.cop[:, 1]
+        return out
+
+
+# Settling bands: a signal has settled once it stays within 2% of its largest excursion
+# from its final value, or within these floors (below what any plot or sensor resolves).
+_FLOOR = {"theta": 1e-5, "tau": 1e-3, "cop": 1e-5}  # rad (and rad/s), N m, m
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, floor: float) -> float | None:
+    """Time after which y stays within the band of its final value; None if it does not
+    settle within the first 80% of the run (diverging or still moving)."""
+    if not np.all(np.isfinite(y)):
+        return None
+    dev = np.abs(y - y[-1])
+    band = max(0.02 * float(dev.max()), floor)
+    outside = np.flatnonzero(dev > band)
+    ts = float(t[outside[-1] + 1]) if outside.size else float(t[0])
+    return ts if ts <= t[0] + 0.8 * (t[-1] - t[0]) else None
+
+
+def edge_events(run: Run) -> list[dict]:
+    """Where a flat foot would start to rock: its CoP reaching the toe (heel lifts) or the
+    heel (toe lifts). The linear model keeps feet flat, so these are predictions."""
+    half = run.foot_length / 2
+    events = []
+    for i, name in enumerate(foot_names(run.feet)):
+        c = run.cop[:, i]
+        for kind, hit in (("heel_lift", c >= half), ("toe_lift", c <= -half)):
+            k = np.flatnonzero(hit)
+            if k.size:
+                events.append({"t": float(run.t[k[0]]), "kind": kind, "foot": name})
+    return sorted(events, key=lambda e: e["t"])
+
+
+def summarise(run: Run) -> dict:
+    """Final values, peaks (max |y|), settling times and events of a run."""
+    sig = run.signals()
+    finite = np.all([np.all(np.isfinite(v)) for v in sig.values()])
+    final, peak, settle = {}, {}, {}
+    for name, y in sig.items():
+        floor = _FLOOR[name.split("_")[0]]
+        final[name] = float(y[-1])
+        peak[name] = float(np.max(np.abs(y))) if y.size else 0.0
+        settle[name] = settling_time(run.t, y, floor)
+    return {
+        "duration": float(run.t[-1] - run.t[0]),
+        "final": final,
+        "peak": peak,
+        "settling_time": settle,
+        "finite": bool(finite),
+        "fell": bool(not finite or peak["theta"] > FALL_ANGLE),
+        "events": list(run.events),
+    }
+
+
+def series(run: Run, max_points: int = 2000) -> dict[str, list[float]]:
+    """The run's signals decimated by a fixed stride to at most ``max_points`` samples
+    (first and last kept), as lists."""
+    T = run.t.shape[0]
+    stride = max(1, -(-(T - 1) // max(1, max_points - 1)))
+    idx = np.unique(np.r_[np.arange(0, T, stride), T - 1])
+    out = {"t": run.t[idx].tolist()}
+    for name, y in run.signals().items():
+        out[name] = y[idx].tolist()
+    for name, y in run.extra_series.items():
+        out[name] = [y[i] for i in idx] if isinstance(y, list) else np.asarray(y)[idx].tolist()
+    return out
