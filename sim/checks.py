@@ -38,8 +38,7 @@ def check_matrix(
         raise FootlabError(f"{name} must be a matrix of numbers") from None
     if m.shape != shape:
         raise FootlabError(
-            f"Incompatible dimensions of {name} matrix; expected {shape}{_ctx(context)} "
-            f"but found {m.shape}"
+            f"Incompatible dimensions of {name} matrix; expected {shape}{_ctx(context)} but found {m.shape}"
         )
     bad = np.argwhere(~np.isfinite(m))
     if bad.size:
@@ -51,21 +50,16 @@ def check_matrix(
         if np.max(asym, initial=0.0) > tol:
             i, j = np.unravel_index(np.argmax(asym), asym.shape)
             raise FootlabError(
-                f"{name} must be symmetric; {name}[{i}][{j}] = {m[i, j]:g} but "
-                f"{name}[{j}][{i}] = {m[j, i]:g}"
+                f"{name} must be symmetric; {name}[{i}][{j}] = {m[i, j]:g} but {name}[{j}][{i}] = {m[j, i]:g}"
             )
         m = (m + m.T) / 2
     if psd or pd:
         lo = float(np.linalg.eigvalsh(m)[0])
         scale = max(1.0, float(np.max(np.abs(m))))
         if pd and lo <= 1e-14 * scale:
-            raise FootlabError(
-                f"{name} must be positive definite; its smallest eigenvalue is {lo:.3g}"
-            )
+            raise FootlabError(f"{name} must be positive definite; its smallest eigenvalue is {lo:.3g}")
         if psd and lo < -1e-12 * scale:
-            raise FootlabError(
-                f"{name} must be positive semidefinite; its smallest eigenvalue is {lo:.3g}"
-            )
+            raise FootlabError(f"{name} must be positive semidefinite; its smallest eigenvalue is {lo:.3g}")
     return m
 
 
@@ -73,7 +67,11 @@ def check_weight(name: str, value, n: int, *, pd: bool = False, context: str = "
     """An LQR weight: None -> identity, a length-n vector -> its diagonal, else an n x n matrix."""
     if value is None:
         return np.eye(n)
-    if np.ndim(value) == 1:
+    try:
+        value = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise FootlabError(f"{name} must be a matrix of numbers") from None
+    if value.ndim == 1:
         d = check_vector(f"{name} diagonal", value, n, context=context)
         value = np.diag(d)
     return check_matrix(name, value, (n, n), psd=not pd, pd=pd, context=context)
@@ -86,9 +84,7 @@ def check_vector(name: str, value, length: int, *, context: str = "") -> np.ndar
     except (TypeError, ValueError):
         raise FootlabError(f"{name} must be a list of numbers") from None
     if v.shape != (length,):
-        raise FootlabError(
-            f"{name} must have length {length}{_ctx(context)}; got shape {v.shape}"
-        )
+        raise FootlabError(f"{name} must have length {length}{_ctx(context)}; got shape {v.shape}")
     if not np.all(np.isfinite(v)):
         raise FootlabError(f"{name} must be finite; got {v.tolist()}")
     return v

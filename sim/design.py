@@ -129,7 +129,9 @@ def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2):
     them). Returns (K_common [N, feet, feet+2], K_native [N, m, n], errors [N]).
     """
     nat = native(case, feet)
-    ml, inertia, g, ts = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, float)) for v in (ml, inertia, g, ts)))
+    ml, inertia, g, ts = np.broadcast_arrays(
+        *(np.atleast_1d(np.asarray(v, float)) for v in (ml, inertia, g, ts))
+    )
     N = ml.shape[0]
     n, m = len(nat.states), nat.mix.shape[1]
     if case == "robot":

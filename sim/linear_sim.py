@@ -104,7 +104,9 @@ def simulate(
     push_row = np.zeros(n)
     push_row[1] = params.ts / params.inertia * params.length  # force at the CoM -> θ̇ step
     # Breakpoints where the constant input changes; a push acts on steps [on, off).
-    spans = [(int(round(p.t / params.ts)), int(round((p.t + p.duration) / params.ts)), p.force) for p in pushes]
+    spans = [
+        (int(round(p.t / params.ts)), int(round((p.t + p.duration) / params.ts)), p.force) for p in pushes
+    ]
     cuts = sorted({0, steps, *(min(max(s, 0), steps) for sp in spans for s in sp[:2])})
     P = _powers(M, steps)
     S = np.concatenate([np.zeros((1, n, n)), np.cumsum(P[:-1], axis=0)])

@@ -34,39 +34,131 @@ def _t(x: np.ndarray) -> np.ndarray:
     return np.swapaxes(x, -1, -2)
 
 
+def inv_small(W: np.ndarray) -> np.ndarray:
+    """Inverse of a stack [N, n, n]. For n <= 4 by cofactors, vectorised over N: LAPACK's
+    per-matrix call overhead is ~6x the arithmetic at this size. Not backward stable like
+    pivoted LU, so ``dlqr_batch`` re-solves any item that fails its checks with LAPACK."""
+    n = W.shape[-1]
+    if n > 4:
+        return np.linalg.inv(W)
+    a = np.ascontiguousarray(np.moveaxis(W, 0, -1))  # [n, n, N]: each entry a contiguous vector
+    out = np.empty_like(a)
+    if n == 1:
+        out[0, 0] = 1.0 / a[0, 0]
+    elif n == 2:
+        det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+        out[0, 0], out[0, 1], out[1, 0], out[1, 1] = (
+            a[1, 1] / det,
+            -a[0, 1] / det,
+            -a[1, 0] / det,
+            a[0, 0] / det,
+        )
+    elif n == 3:
+        for i in range(3):
+            for j in range(3):  # out[j, i] = cofactor(i, j) / det
+                r, c = [k for k in range(3) if k != i], [k for k in range(3) if k != j]
+                out[j, i] = (-1) ** (i + j) * (a[r[0], c[0]] * a[r[1], c[1]] - a[r[0], c[1]] * a[r[1], c[0]])
+        out /= a[0, 0] * out[0, 0] + a[0, 1] * out[1, 0] + a[0, 2] * out[2, 0]
+    else:  # Laplace expansion in 2x2 minors of the top and bottom row pairs
+        (a00, a01, a02, a03), (a10, a11, a12, a13), (a20, a21, a22, a23), (a30, a31, a32, a33) = a
+        s0, s1, s2 = a00 * a11 - a10 * a01, a00 * a12 - a10 * a02, a00 * a13 - a10 * a03
+        s3, s4, s5 = a01 * a12 - a11 * a02, a01 * a13 - a11 * a03, a02 * a13 - a12 * a03
+        c5, c4, c3 = a22 * a33 - a32 * a23, a21 * a33 - a31 * a23, a21 * a32 - a31 * a22
+        c2, c1, c0 = a20 * a33 - a30 * a23, a20 * a32 - a30 * a22, a20 * a31 - a30 * a21
+        r = 1.0 / (s0 * c5 - s1 * c4 + s2 * c3 + s3 * c2 - s4 * c1 + s5 * c0)
+        out[0] = (
+            a11 * c5 - a12 * c4 + a13 * c3,
+            -a01 * c5 + a02 * c4 - a03 * c3,
+            a31 * s5 - a32 * s4 + a33 * s3,
+            -a21 * s5 + a22 * s4 - a23 * s3,
+        )
+        out[1] = (
+            -a10 * c5 + a12 * c2 - a13 * c1,
+            a00 * c5 - a02 * c2 + a03 * c1,
+            -a30 * s5 + a32 * s2 - a33 * s1,
+            a20 * s5 - a22 * s2 + a23 * s1,
+        )
+        out[2] = (
+            a10 * c4 - a11 * c2 + a13 * c0,
+            -a00 * c4 + a01 * c2 - a03 * c0,
+            a30 * s4 - a31 * s2 + a33 * s0,
+            -a20 * s4 + a21 * s2 - a23 * s0,
+        )
+        out[3] = (
+            -a10 * c3 + a11 * c1 - a12 * c0,
+            a00 * c3 - a01 * c1 + a02 * c0,
+            -a30 * s3 + a31 * s1 - a32 * s0,
+            a20 * s3 - a21 * s1 + a22 * s0,
+        )
+        out *= r
+    return np.moveaxis(out, -1, 0)
+
+
+def _sda(A, B, Q, R, inv) -> tuple[np.ndarray, np.ndarray]:
+    """Stabilising Riccati solutions [N, n, n] and a converged mask [N]."""
+    N, n, _ = A.shape
+    G = B @ inv(R) @ _t(B)
+    H = Q.copy()
+    Ak = A.copy()
+    eye = np.eye(n)
+    P = np.full_like(H, np.nan)
+    done = np.zeros(N, bool)
+    live = np.arange(N)  # items still iterating; converged ones are compacted away
+    with np.errstate(all="ignore"):
+        for _ in range(_MAX_ITER):
+            W = G @ H
+            W += eye
+            Winv = inv(W)
+            if inv is inv_small:  # one Newton-Schulz step restores what cofactors lose
+                E = W @ Winv
+                np.subtract(eye, E, out=E)
+                Winv += Winv @ E
+            V1 = Winv @ Ak
+            H += _t(Ak) @ (H @ V1)
+            G += (Ak @ (Winv @ G)) @ _t(Ak)
+            Ak = Ak @ V1
+            # Ak = (A - BK)^(2^k) -> 0 iff the limit is stabilising; once |Ak| < 1e-8 the
+            # next update of H is ~|Ak|^2 |H|, below rounding.
+            flat = Ak.reshape(len(live), -1)
+            ak = np.einsum("ij,ij->i", flat, flat)
+            fin = ak <= 1e-16
+            stop = fin | ~np.isfinite(ak)
+            if stop.any():
+                P[live[fin]] = H[fin]
+                done[live[fin]] = True
+                keep = ~stop
+                live, H, G, Ak = live[keep], H[keep], G[keep], Ak[keep]
+                if not live.size:
+                    break
+    return (P + _t(P)) / 2, done
+
+
+def _gain(A, B, Q, R, P) -> tuple[np.ndarray, np.ndarray]:
+    """K = (R + B'PB)^-1 B'PA and the relative Riccati residual per item."""
+    with np.errstate(all="ignore"):
+        BtP = _t(B) @ P
+        K = np.linalg.solve(R + BtP @ B, BtP @ A)
+        res = _t(A) @ P @ A - P + Q - _t(BtP @ A) @ K
+        rel = np.max(np.abs(res), axis=(-2, -1)) / np.maximum(1.0, np.max(np.abs(P), axis=(-2, -1)))
+    return K, rel
+
+
 def dlqr_batch(A, B, Q, R, state_names: list[str] | None = None) -> BatchSolution:
     """Solve N discrete LQR problems at once. Inputs are stacks [N, ...] of checked matrices.
 
     Items that fail get NaN gains and a message in ``errors``; the rest are unaffected.
     """
     A, B, Q, R = (np.asarray(x, dtype=float) for x in (A, B, Q, R))
-    N, n, m = B.shape
-    G = B @ np.linalg.solve(R, _t(B))
-    H = Q.copy()
-    Ak = A.copy()
-    eye = np.eye(n)
-    done = np.zeros(N, bool)
-    for _ in range(_MAX_ITER):
-        with np.errstate(all="ignore"):
-            X = np.linalg.solve(eye + G @ H, np.concatenate([Ak, G], axis=-1))
-            V1, V2 = X[..., :n], X[..., n:]
-            H_new = H + _t(Ak) @ H @ V1
-            G = G + Ak @ V2 @ _t(Ak)
-            Ak = Ak @ V1
-            step = np.max(np.abs(H_new - H), axis=(-2, -1))
-            scale = np.max(np.abs(H_new), axis=(-2, -1))
-        H = H_new
-        ak = np.max(np.abs(Ak), axis=(-2, -1))
-        done = (step <= 1e-14 * scale) & (ak <= 1e-12)
-        if (done | ~np.isfinite(H).all(axis=(-2, -1))).all():
-            break
-    P = (H + _t(H)) / 2
-    with np.errstate(all="ignore"):
-        BtP = _t(B) @ P
-        K = np.linalg.solve(R + BtP @ B, BtP @ A)
-        res = _t(A) @ P @ A - P + Q - _t(A) @ P @ B @ K
-        rel = np.max(np.abs(res), axis=(-2, -1)) / np.maximum(1.0, np.max(np.abs(P), axis=(-2, -1)))
+    N = A.shape[0]
+    P, done = _sda(A, B, Q, R, inv_small)
+    K, rel = _gain(A, B, Q, R, P)
     ok = done & np.isfinite(K).all(axis=(-2, -1)) & (rel <= _RESIDUAL_TOL)
+    redo = np.flatnonzero(~ok)
+    if redo.size:  # second chance with pivoted LU before declaring failure
+        P2, done2 = _sda(A[redo], B[redo], Q[redo], R[redo], np.linalg.inv)
+        K2, rel2 = _gain(A[redo], B[redo], Q[redo], R[redo], P2)
+        P[redo], K[redo], rel[redo] = P2, K2, rel2
+        ok[redo] = done2 & np.isfinite(K2).all(axis=(-2, -1)) & (rel2 <= _RESIDUAL_TOL)
     errors: list[str | None] = [None] * N
     for i in np.flatnonzero(~ok):
         errors[i] = diagnose(A[i], B[i], Q[i], state_names) or (
@@ -119,5 +211,6 @@ def _fmt(lam: complex) -> str:
 
 def _combo(v: np.ndarray, names: list[str]) -> str:
     v = np.real_if_close(v / v[np.argmax(np.abs(v))])
+    v = v * np.sign(v[np.flatnonzero(np.abs(v) > 1e-9)[0]].real)  # first term positive
     terms = [f"{c:+.3g}·{nm}" for c, nm in zip(np.atleast_1d(v), names) if abs(c) > 1e-9]
     return " ".join(terms).lstrip("+")

@@ -1,0 +1,628 @@
+"""The headless MuJoCo simulator: any controller of ``sim.design`` on the biped of ``sim.biped``.
+
+One ``BipedSim`` is one robot: create it from ``BipedParams`` and a controller, ``step(n)``,
+read ``state()``/``sensors()``, change the gains, offsets or scenario live, ``push``, ``reset``.
+``run`` wraps it into a ``sim.metrics.Run`` so the linear and MuJoCo engines share metrics.
+
+Control at every 1 ms step, as in the paper: τ = -K x + d on x = [θ, θ̇, a_left, a_right],
+d the per-ankle offsets (the right-ankle miscalibration), clamped by the torque limit; the
+integrators accumulate the torque each motor actually applied (its actuator force, which
+includes offset and clamp), as the robot did with force sensing. Each step is
+``mj_step1`` (positions, velocities, pose sensors), the control law on those fresh
+sensors, then ``mj_step2`` (forces, contact sensors, integration): no sensing delay.
+
+Sensing comes from MuJoCo's contact sensor, one per foot (``reduce="netforce"``): the
+number of contacts, the net force the foot exerts on what it touches and its point of
+application (the CoP), all in the world frame (checked on a box on a plane in
+``tests/test_mujoco.py``). The ground reaction on the foot is minus that force. A foot's
+CoP is reported forward of its ankle (world x), as ``sim.metrics`` expects; its contact
+state is ``air`` (no contact), ``flat`` (3 or more of the sole box's corners touch), or
+else ``toe`` / ``heel`` by the side of the ankle its CoP is on (the heel or the toe has
+lifted). A state must hold ``DWELL_STEPS`` steps to count, so contact chatter at an edge
+does not flood the events.
+
+The per-step Python work is kept to a few float operations: the control law uses
+precomputed indices into numpy views of mjData, and each step's sensordata row is copied
+into a buffer; CoPs, states and events are computed from that buffer with numpy afterwards.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from sim.biped import FEET, SUPPORT_DEPTH, BipedParams, build
+from sim.checks import FootlabError, check_matrix, check_positive, check_vector
+from sim.design import Design, design
+from sim.linear_sim import DEFAULT_OFFSETS, Push
+from sim.metrics import Run
+
+CONTACT_STATES = ("flat", "heel", "toe", "air")  # codes 0..3 in the state arrays
+_ENTER_EVENT = {1: "toe_lift", 2: "heel_lift", 3: "airborne"}  # entering heel-only: the toe lifted
+DWELL_STEPS = 10  # a contact state counts once it has held this many steps (10 ms)
+LOW_FRACTION = 0.5  # fallen if the body's CoM drops below this fraction of its standing height
+MAX_STEPS = 600_000  # longest run (10 min at 1 kHz)
+CHUNK = 8192  # steps per inner loop call (bounds the buffers)
+
+SCENARIOS = {
+    "short_foot": "one foot's contact region shortened (its sole cut at heel and/or toe)",
+    "compliant_pad": "one foot stands on a compliant pad (a soft contact)",
+    "raised_support": "one foot's support rises by `height` over `ramp` seconds",
+    "removed_support": "one foot's support disappears (its contacts are switched off)",
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A support change under one foot, switched on at time ``t`` (in ``run``) or live."""
+
+    kind: str  # one of SCENARIOS
+    foot: str = "right"  # "left" | "right"
+    t: float = 0.0  # s, when ``run`` switches it on
+    heel_cut: float = 0.03  # m of sole removed at the heel (short_foot)
+    toe_cut: float = 0.0  # m of sole removed at the toe (short_foot)
+    pad_timeconst: float = 0.25  # s, contact time constant of the pad (compliant_pad; floor: 0.02)
+    pad_dampratio: float = 1.0  # damping ratio of the pad
+    height: float = 0.01  # m the support rises (raised_support)
+    ramp: float = 0.2  # s over which it rises
+
+    def __post_init__(self) -> None:
+        if self.kind not in SCENARIOS:
+            raise FootlabError(f"unknown scenario {self.kind!r}; choose one of {sorted(SCENARIOS)}")
+        if self.foot not in FEET:
+            raise FootlabError(f"scenario foot must be 'left' or 'right'; got {self.foot!r}")
+        if not math.isfinite(self.t) or self.t < 0:
+            raise FootlabError(f"scenario t must be >= 0 s; got {self.t}")
+        for name in ("heel_cut", "toe_cut"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0:
+                raise FootlabError(f"{name} must be >= 0 m; got {v}")
+        for name, unit in (("pad_timeconst", "s"), ("pad_dampratio", ""), ("height", "m"), ("ramp", "s")):
+            check_positive(name, getattr(self, name), unit)
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Gaussian sensor noise (standard deviations) on what the controller reads."""
+
+    theta: float = 0.0  # rad
+    theta_dot: float = 0.0  # rad/s
+    torque: float = 0.0  # N m, on each measured ankle torque fed to the integrators
+
+    def __post_init__(self) -> None:
+        for name in ("theta", "theta_dot", "torque"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0:
+                raise FootlabError(f"noise {name} must be >= 0; got {v}")
+
+    @property
+    def active(self) -> bool:
+        return self.theta > 0 or self.theta_dot > 0 or self.torque > 0
+
+
+@dataclass(frozen=True)
+class FootSensors:
+    """What one foot feels, world frame."""
+
+    contact: str  # flat | heel | toe | air
+    contacts: int  # number of contact points
+    grf: tuple[float, float, float]  # ground reaction force on the foot, N
+    load: float  # vertical load, N
+    cop: float  # CoP forward of the ankle, m (nan when airborne)
+    cop_world: tuple[float, float, float]  # m
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """One step's readings."""
+
+    t: float  # s
+    theta: float  # rad, body pitch (+ forward)
+    theta_dot: float  # rad/s
+    tau: tuple[float, float]  # applied ankle torques (paper sign), N m
+    integrators: tuple[float, float]  # a_left, a_right, N m s
+    feet: dict[str, FootSensors]
+    cop_joint: float  # m forward of the ankle axis (nan when both airborne)
+    com_height: float  # m above the floor
+    fallen: bool
+
+
+def _as_gain(controller, params: BipedParams) -> tuple[np.ndarray, str]:
+    if isinstance(controller, Design):
+        if controller.feet != 2:
+            raise FootlabError(f"the biped has 2 feet; the design is for {controller.feet}")
+        return np.asarray(controller.K, float), controller.case
+    if isinstance(controller, str):
+        d = design(controller, params.balance)
+        return np.asarray(d.K, float), controller
+    K = check_matrix(
+        "K", controller, (2, 4), context="(one row per ankle, states theta, theta_dot, a_left, a_right)"
+    )
+    return K, "custom"
+
+
+class BipedSim:
+    """A live MuJoCo biped under linear state feedback. Never raises from ``step``."""
+
+    def __init__(
+        self,
+        params: BipedParams | None = None,
+        controller: Design | np.ndarray | str = "coupled",
+        offsets=DEFAULT_OFFSETS,
+        scenario: Scenario | None = None,
+        noise: Noise | None = None,
+        seed: int = 0,
+        auto_reset: bool = True,
+        reset_delay: float = 0.5,
+    ) -> None:
+        import mujoco
+
+        self._mj = mujoco
+        self.params = params or BipedParams()
+        self.model = build(self.params)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.ts = float(m.opt.timestep)
+        self.auto_reset = bool(auto_reset)
+        self.reset_delay = check_positive("reset_delay", reset_delay, "s") if reset_delay else 0.0
+        self._rng = np.random.default_rng(seed)
+        self.noise = noise or Noise()
+
+        adr = {m.sensor(i).name: int(m.sensor_adr[i]) for i in range(m.nsensor)}
+        self._ns = int(m.nsensordata)
+        self._i_zx, self._i_zz = adr["body_zaxis"], adr["body_zaxis"] + 2
+        self._i_wy = adr["body_angvel"] + 1
+        self._i_comz = adr["body_com"] + 2
+        self._i_contact = [adr[f"{s}_contact"] for s in FEET]
+        self._i_ankle = [adr[f"{s}_ankle_pos"] for s in FEET]
+        self._geom = {
+            n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
+            for n in ("left_foot", "right_foot", "left_support", "right_support")
+        }
+        self._foot_defaults = {
+            s: (
+                m.geom_size[self._geom[f"{s}_foot"]].copy(),
+                m.geom_pos[self._geom[f"{s}_foot"]].copy(),
+                m.geom_solref[self._geom[f"{s}_foot"]].copy(),
+            )
+            for s in FEET
+        }
+        self._support_pos = {s: m.geom_pos[self._geom[f"{s}_support"]].copy() for s in FEET}
+        self._ankle_dof = [
+            int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{s}_ankle")]) for s in FEET
+        ]
+
+        self._home_qpos, self._home_ctrl = self._settle()
+        self._com_home = None
+        self.events: list[dict] = []
+        self.scenario: Scenario | None = None
+        self._ramp: tuple | None = None
+        self._push_until = -1
+        self._steps = 0
+        self._buf = np.zeros((CHUNK, self._ns + 3))
+        self._last = None
+        self._state_run = [[0, 0] for _ in FEET]  # per foot: candidate state, steps held
+        self._stable = [0, 0]
+        self.set_controller(controller)
+        self.set_offsets(offsets)
+        self._reset_state()
+        self._com_home = float(self.data.sensordata[self._i_comz])
+        self._low_z = LOW_FRACTION * self._com_home
+        self._cos_fall = math.cos(self.params.fall_angle)
+        if scenario is not None:
+            self.set_scenario(scenario)
+
+    # -- set-up -------------------------------------------------------------------------
+    def _settle(self) -> tuple[np.ndarray, np.ndarray]:
+        """Quiet stance: let the contacts settle from the exact upright pose, then ask
+        ``mj_inverse`` (MuJoCo's LQR tutorial) for the ankle torques that hold it."""
+        mj, m, d = self._mj, self.model, self.data
+        mj.mj_resetData(m, d)
+        for _ in range(int(round(0.3 / self.ts))):
+            mj.mj_step(m, d)
+        d.qvel[:] = 0
+        d.qacc[:] = 0
+        mj.mj_inverse(m, d)
+        ctrl = np.array([d.qfrc_inverse[i] for i in self._ankle_dof])
+        return d.qpos.copy(), ctrl
+
+    def _reset_state(self, x0=None) -> None:
+        mj, m, d = self._mj, self.model, self.data
+        t = self._steps * self.ts
+        mj.mj_resetData(m, d)
+        d.qpos[:] = self._home_qpos
+        if x0 is not None:
+            th, thd = float(x0[0]), float(x0[1])
+            # Tilt the body about the ankle axis, feet kept flat (ankle hinge about -y).
+            d.qpos[3:7] = (math.cos(th / 2), 0.0, math.sin(th / 2), 0.0)
+            for i in self._ankle_dof:
+                d.qpos[m.dof_jntid[i] and m.jnt_qposadr[m.dof_jntid[i]]] = th
+                d.qvel[i] = thd
+            d.qvel[4] = thd  # body angular velocity about its y axis
+            # The body frame origin is the ankle axis; with feet flat it must stay put.
+        d.time = t
+        mj.mj_forward(m, d)
+        self._a = [0.0, 0.0]
+        self._fallen_at = -1
+        self._state_run = [[0, 0] for _ in FEET]
+        self._stable = [0, 0]
+
+    # -- live controls --------------------------------------------------------------------
+    def set_controller(self, controller: Design | np.ndarray | str) -> None:
+        """New gains (a ``Design``, a case name or a 2 x 4 K); the integrators carry over."""
+        K, self.case = _as_gain(controller, self.params)
+        self.K = K
+        self._k = [float(v) for v in K.ravel()]
+
+    def set_offsets(self, offsets) -> None:
+        d = check_vector("offsets", offsets, 2, context="(left, right offset torque, N m)")
+        self.offsets = (float(d[0]), float(d[1]))
+
+    def set_torque_limit(self, limit: float | None) -> None:
+        lim = 1e6 if limit is None else check_positive("torque_limit", limit, "N m")
+        self.model.actuator_ctrlrange[:] = (-lim, lim)
+
+    def set_noise(self, noise: Noise | None) -> None:
+        self.noise = noise or Noise()
+
+    def push(self, force: float, duration: float = 0.1) -> None:
+        """Start a horizontal push now: ``force`` N (+ forward) for ``duration`` s, applied at
+        height l = I / (m l) above the ankle axis, as the linear engine pushes."""
+        Push(0.0, duration, force)  # validates
+        mj, m, d = self._mj, self.model, self.data
+        b = self.params.balance
+        body = 1
+        R = d.xmat[body].reshape(3, 3)
+        point = d.xpos[body] + R @ np.array([0.0, 0.0, b.length])
+        F = np.array([float(force), 0.0, 0.0])
+        d.xfrc_applied[body, :3] = F
+        d.xfrc_applied[body, 3:] = np.cross(point - d.xipos[body], F)
+        self._push_until = self._steps + max(1, int(round(duration / self.ts)))
+        del mj
+
+    def set_scenario(self, scenario: Scenario | None) -> None:
+        """Switch the support change now (None: back to two flat feet on the floor)."""
+        m = self.model
+        for s in FEET:
+            g = self._geom[f"{s}_foot"]
+            size, pos, solref = self._foot_defaults[s]
+            m.geom_size[g], m.geom_pos[g], m.geom_solref[g] = size, pos, solref
+            m.geom_contype[g] = m.geom_conaffinity[g] = 1
+            sg = self._geom[f"{s}_support"]
+            m.geom_contype[sg] = m.geom_conaffinity[sg] = 0
+            m.geom_pos[sg] = self._support_pos[s]
+        self._ramp = None
+        self.scenario = scenario
+        if scenario is None:
+            return
+        g = self._geom[f"{scenario.foot}_foot"]
+        size, pos, _ = self._foot_defaults[scenario.foot]
+        if scenario.kind == "short_foot":
+            keep = 2 * size[0] - scenario.heel_cut - scenario.toe_cut
+            if keep <= 0.005:
+                raise FootlabError(
+                    f"short_foot leaves {keep * 100:.1f} cm of a {2 * size[0] * 100:.0f} cm sole; keep at least 0.5 cm"
+                )
+            m.geom_size[g, 0] = keep / 2
+            m.geom_pos[g, 0] = pos[0] + (scenario.heel_cut - scenario.toe_cut) / 2
+        elif scenario.kind == "compliant_pad":
+            m.geom_solref[g] = (scenario.pad_timeconst, scenario.pad_dampratio)
+        elif scenario.kind == "removed_support":
+            m.geom_contype[g] = m.geom_conaffinity[g] = 0
+        elif scenario.kind == "raised_support":
+            sg = self._geom[f"{scenario.foot}_support"]
+            m.geom_contype[sg] = m.geom_conaffinity[sg] = 1
+            n = max(1, int(round(scenario.ramp / self.ts)))
+            self._ramp = (sg, self._steps, n, scenario.height)
+
+    def reset(self, x0=None) -> None:
+        """Back to quiet stance (optionally tilted: x0 = [θ0, θ̇0]), integrators zero. The
+        clock, gains, offsets and scenario carry on; a ``reset`` event is logged."""
+        self._reset_state(x0)
+        self._clear_push()
+        self.events.append({"t": self._steps * self.ts, "kind": "reset", "foot": None})
+
+    def _clear_push(self) -> None:
+        self.data.xfrc_applied[:] = 0
+        self._push_until = -1
+
+    # -- stepping ---------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self._steps * self.ts
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` steps of ts. Falls are events (and resets, if ``auto_reset``)."""
+        n = int(n)
+        while n > 0:
+            k = min(n, CHUNK)
+            self._advance(self._buf[:k])
+            n -= k
+
+    def _advance(self, rec: np.ndarray) -> None:
+        """Run len(rec) control steps, writing each step's sensordata, integrators and a
+        fallen flag into ``rec``; then derive contact events from it."""
+        mj, m, d = self._mj, self.model, self.data
+        step1, step2 = mj.mj_step1, mj.mj_step2
+        sd, ctrl, warn = d.sensordata, d.ctrl, d.warning.number
+        ns = self._ns
+        izx, izz, iwy, icom = self._i_zx, self._i_zz, self._i_wy, self._i_comz
+        k00, k01, k02, k03, k10, k11, k12, k13 = self._k
+        dL, dR = self.offsets
+        aL, aR = self._a
+        ts = self.ts
+        cos_fall, low_z = self._cos_fall, self._low_z
+        base = self._steps
+        n = rec.shape[0]
+        nz = self.noise
+        if nz.active:
+            noise = self._rng.standard_normal((n, 4)) * (nz.theta, nz.theta_dot, nz.torque, nz.torque)
+        else:
+            noise = None
+        warn0 = int(warn[3] + warn[4] + warn[5])
+        fallen_at = self._fallen_at
+        reset_steps = max(1, int(round(self.reset_delay / ts)))
+        atan2 = math.atan2
+        for i in range(n):
+            s = base + i
+            if s == self._push_until:
+                self._clear_push()
+            if self._ramp is not None:
+                self._ramp_support(s)
+            step1(m, d)
+            if fallen_at < 0:
+                th = atan2(sd[izx], sd[izz])
+                thd = sd[iwy]
+                if noise is not None:
+                    th += noise[i, 0]
+                    thd += noise[i, 1]
+                ctrl[0] = dL - (k00 * th + k01 * thd + k02 * aL + k03 * aR)
+                ctrl[1] = dR - (k10 * th + k11 * thd + k12 * aL + k13 * aR)
+            else:
+                ctrl[0] = ctrl[1] = 0.0  # fallen: the motors go limp
+            step2(m, d)
+            row = rec[i]
+            row[:ns] = sd
+            row[ns] = aL
+            row[ns + 1] = aR
+            row[ns + 2] = fallen_at >= 0
+            if fallen_at < 0:
+                tL, tR = d.actuator_force[0], d.actuator_force[1]
+                if noise is not None:
+                    tL += noise[i, 2]
+                    tR += noise[i, 3]
+                aL += ts * tL
+                aR += ts * tR
+                bad = int(warn[3] + warn[4] + warn[5]) != warn0
+                if bad or sd[izz] < cos_fall or sd[icom] < low_z or not (aL - aL == 0.0 and aR - aR == 0.0):
+                    fallen_at = s
+                    why = (
+                        "non-finite state"
+                        if bad or not math.isfinite(aL + aR)
+                        else ("tilt" if sd[izz] < cos_fall else "body too low")
+                    )
+                    self.events.append({"t": (s + 1) * ts, "kind": "fall", "foot": None, "why": why})
+                    if bad:
+                        warn0 = int(warn[3] + warn[4] + warn[5])
+                        fallen_at = s - reset_steps  # MuJoCo reset the data already: reset now
+            elif self.auto_reset and s - fallen_at >= reset_steps:
+                self._steps = s + 1
+                self.reset()
+                aL = aR = 0.0
+                fallen_at = -1
+        self._a = [aL, aR]
+        self._fallen_at = fallen_at
+        self._steps = base + n
+        self._last = rec[n - 1].copy()
+        self._contact_events(rec, base)
+
+    def _ramp_support(self, s: int) -> None:
+        sg, start, n, height = self._ramp
+        frac = min(1.0, (s - start) / n)
+        self.model.geom_pos[sg, 2] = height * frac - SUPPORT_DEPTH / 2
+        if frac >= 1.0:
+            self._ramp = None
+
+    # -- sensing ------------------------------------------------------------------------------
+    def decode(self, rec: np.ndarray) -> dict[str, np.ndarray]:
+        """Per-step quantities from sensordata rows [T, ns+3] (vectorised)."""
+        ns = self._ns
+        out = {
+            "theta": np.arctan2(rec[:, self._i_zx], rec[:, self._i_zz]),
+            "theta_dot": rec[:, self._i_wy],
+            "com_height": rec[:, self._i_comz],
+            "integrators": rec[:, ns : ns + 2],
+            "fallen": rec[:, ns + 2] > 0.5,
+        }
+        found, grf, cop, copw, load = [], [], [], [], []
+        for c, a in zip(self._i_contact, self._i_ankle, strict=True):
+            n = rec[:, c]
+            f = -rec[:, c + 1 : c + 4]  # the sensor gives the foot's force on the floor
+            p = rec[:, c + 7 : c + 10]
+            fz = np.where(n > 0, f[:, 2], 0.0)
+            found.append(n)
+            grf.append(f)
+            load.append(fz)
+            copw.append(p)
+            cop.append(np.where(n > 0, p[:, 0] - rec[:, a], np.nan))
+        found = np.stack(found, 1)
+        cop = np.stack(cop, 1)
+        load = np.stack(load, 1)
+        state = np.where(found == 0, 3, np.where(found >= 3, 0, np.where(cop >= 0, 2, 1)))
+        total = load.sum(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            joint = np.where(
+                total > 0, np.nansum(np.nan_to_num(cop) * load, 1) / np.where(total > 0, total, 1), np.nan
+            )
+        out.update(
+            found=found,
+            grf=np.stack(grf, 1),
+            load=load,
+            cop=cop,
+            cop_world=np.stack(copw, 1),
+            state=state,
+            cop_joint=joint,
+        )
+        return out
+
+    def _torques(self, rec: np.ndarray) -> np.ndarray:
+        """Applied ankle torques of the rows: the integrator increments (a_{t+1} - a_t) / ts."""
+        raise NotImplementedError
+
+    def _contact_events(self, rec: np.ndarray, base: int) -> None:
+        st = self.decode(rec)["state"]
+        fallen = rec[:, self._ns + 2] > 0.5
+        for j, name in enumerate(FEET):
+            cand, held = self._state_run[j]
+            col = st[:, j]
+            change = np.flatnonzero(np.diff(col)) + 1
+            starts = np.r_[0, change]
+            ends = np.r_[change, len(col)]
+            for s0, s1 in zip(starts, ends, strict=True):
+                v = int(col[s0])
+                if v == cand:
+                    held += s1 - s0
+                else:
+                    cand, held = v, s1 - s0
+                if held >= DWELL_STEPS and cand != self._stable[j]:
+                    self._stable[j] = cand
+                    first = base + s1 - held  # the step where this state began
+                    k = min(max(first - base, 0), len(col) - 1)
+                    if cand in _ENTER_EVENT and not fallen[k]:
+                        self.events.append({"t": first * self.ts, "kind": _ENTER_EVENT[cand], "foot": name})
+            self._state_run[j] = [cand, held]
+        self.events.sort(key=lambda e: e["t"])
+
+    def state(self) -> dict[str, float]:
+        """The controller's state x = [θ, θ̇, a_left, a_right] now (noise-free)."""
+        sd = self.data.sensordata
+        return {
+            "theta": math.atan2(sd[self._i_zx], sd[self._i_zz]),
+            "theta_dot": float(sd[self._i_wy]),
+            "a_left": self._a[0],
+            "a_right": self._a[1],
+        }
+
+    def sensors(self) -> Sensors:
+        """The readings of the last step (before any step: of quiet stance)."""
+        if self._last is None:
+            row = np.r_[self.data.sensordata, self._a, 0.0]
+        else:
+            row = self._last
+        dec = self.decode(row[None, :])
+        feet = {}
+        for j, name in enumerate(FEET):
+            g = dec["grf"][0, j]
+            feet[name] = FootSensors(
+                contact=CONTACT_STATES[int(dec["state"][0, j])],
+                contacts=int(dec["found"][0, j]),
+                grf=(float(g[0]), float(g[1]), float(g[2])),
+                load=float(dec["load"][0, j]),
+                cop=float(dec["cop"][0, j]),
+                cop_world=tuple(float(v) for v in dec["cop_world"][0, j]),
+            )
+        tau = tuple(float(v) for v in self.data.actuator_force[:2])
+        return Sensors(
+            t=self.t,
+            theta=float(dec["theta"][0]),
+            theta_dot=float(dec["theta_dot"][0]),
+            tau=tau,  # type: ignore[arg-type]
+            integrators=(self._a[0], self._a[1]),
+            feet=feet,
+            cop_joint=float(dec["cop_joint"][0]),
+            com_height=float(dec["com_height"][0]),
+            fallen=self._fallen_at >= 0,
+        )
+
+
+def run(
+    controller: Design | np.ndarray | str = "coupled",
+    params: BipedParams | None = None,
+    offsets=None,
+    x0=None,
+    duration: float = 10.0,
+    pushes: tuple[Push, ...] | list[Push] = (),
+    scenarios: tuple[Scenario, ...] | list[Scenario] = (),
+    noise: Noise | None = None,
+    seed: int = 0,
+    auto_reset: bool = True,
+) -> Run:
+    """Simulate ``duration`` s on the biped and return a ``sim.metrics.Run``.
+
+    Arguments as ``sim.linear_sim.simulate`` plus ``scenarios`` (each switched on at its
+    ``t``; a later one replaces an earlier one), ``noise`` and ``auto_reset``. The Run's
+    ``tau`` is the applied ankle torque, ``cop``/``load`` the measured per-foot CoP and
+    vertical load, ``events`` the contact and fall events, and ``extra_series`` holds
+    ``contact_left``/``contact_right`` (flat | heel | toe | air per sample).
+    """
+    if params is None:
+        params = BipedParams(balance=controller.params) if isinstance(controller, Design) else BipedParams()
+    duration = check_positive("duration", duration, "s")
+    steps = int(round(duration / params.balance.ts))
+    if steps < 1:
+        raise FootlabError(f"duration {duration} s is shorter than one time step ({params.balance.ts} s)")
+    if steps > MAX_STEPS:
+        raise FootlabError(f"duration / ts = {steps} steps exceeds the limit of {MAX_STEPS}")
+    for p in pushes:
+        if not isinstance(p, Push):
+            raise FootlabError(f"pushes must be sim.linear_sim.Push; got {type(p).__name__}")
+    for sc in scenarios:
+        if not isinstance(sc, Scenario):
+            raise FootlabError(f"scenarios must be sim.mujoco_sim.Scenario; got {type(sc).__name__}")
+    sim = BipedSim(
+        params,
+        controller,
+        DEFAULT_OFFSETS if offsets is None else offsets,
+        noise=noise,
+        seed=seed,
+        auto_reset=auto_reset,
+    )
+    if x0 is not None:
+        x0 = check_vector("x0", x0, 2, context="([θ0, θ̇0])")
+        sim._reset_state(x0)
+    ts = sim.ts
+    T = steps + 1
+    actions: dict[int, list] = {}
+    for p in pushes:
+        actions.setdefault(int(round(p.t / ts)), []).append(("push", p))
+    for sc in scenarios:
+        actions.setdefault(int(round(sc.t / ts)), []).append(("scenario", sc))
+    cuts = sorted({0, T, *(k for k in actions if 0 <= k < T)})
+    rec = np.empty((T, sim._ns + 3))
+    taus = np.empty((T, 2))
+    for s0, s1 in zip(cuts[:-1], cuts[1:], strict=True):
+        for kind, obj in actions.get(s0, []):
+            if kind == "push":
+                sim.push(obj.force, obj.duration)
+            else:
+                sim.set_scenario(replace(obj))
+        for c0 in range(s0, s1, CHUNK):
+            c1 = min(s1, c0 + CHUNK)
+            sim._advance(rec[c0:c1])
+            taus[c0:c1] = np.nan  # filled below from the integrator increments
+    dec = sim.decode(rec)
+    # Applied torque of each step: the increment of its integrator (exact, noise-free
+    # runs) is not available across resets, so read it back from the actuator-force
+    # sensor-free path: τ_t = (a_{t+1} - a_t) / ts, with the last step's torque repeated.
+    a = dec["integrators"]
+    tau = np.empty_like(a)
+    tau[:-1] = np.diff(a, axis=0) / ts
+    tau[-1] = tau[-2] if T > 1 else 0.0
+    cont = {
+        f"contact_{name}": [CONTACT_STATES[int(v)] for v in dec["state"][:, j]] for j, name in enumerate(FEET)
+    }
+    return Run(
+        t=np.arange(T) * ts,
+        theta=dec["theta"],
+        theta_dot=dec["theta_dot"],
+        tau=tau,
+        cop=dec["cop"],
+        cop_joint=dec["cop_joint"],
+        load=dec["load"],
+        integrators=a,
+        foot_length=params.foot_length,
+        events=list(sim.events),
+        extra_series=cont,
+    )

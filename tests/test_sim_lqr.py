@@ -1,0 +1,109 @@
+"""The batched LQR solver against closed forms, python-control and a 40-digit reference."""
+
+import control
+import numpy as np
+import pytest
+from mp_reference import dlqr_mp
+
+from sim import DesignError
+from sim.design import design_arrays
+from sim.lqr import dlqr, dlqr_batch, inv_small
+from sim.model import integrator_plant
+
+
+@pytest.mark.parametrize("q, r", [(1.0, 1.0), (4.0, 0.25), (1e-6, 1e3), (1e6, 1e-3)])
+def test_scalar_integrator_closed_form(q, r):
+    # x+ = x + u: P² - qP - qr = 0, K = P / (r + P)
+    P = (q + np.sqrt(q * q + 4 * q * r)) / 2
+    K, Ps = dlqr([[1.0]], [[1.0]], [[q]], [[r]])
+    assert Ps[0, 0] == pytest.approx(P, rel=1e-12)
+    assert K[0, 0] == pytest.approx(P / (r + P), rel=1e-12)
+
+
+@pytest.mark.parametrize("n, m", [(1, 1), (2, 1), (3, 1), (3, 2), (4, 2), (5, 3), (6, 2)])
+def test_batch_matches_control_dlqr_on_random_systems(n, m):
+    rng = np.random.default_rng(n * 10 + m)
+    N = 40
+    A = rng.normal(size=(N, n, n)) * 0.6
+    B = rng.normal(size=(N, n, m))
+    Lq = rng.normal(size=(N, n, n))
+    Lr = rng.normal(size=(N, m, m))
+    Q = Lq @ np.swapaxes(Lq, 1, 2) + 0.1 * np.eye(n)
+    R = Lr @ np.swapaxes(Lr, 1, 2) + 0.1 * np.eye(m)
+    sol = dlqr_batch(A, B, Q, R)
+    assert sol.errors == [None] * N
+    for i in range(N):
+        Kr, Sr, _ = control.dlqr(A[i], B[i], Q[i], R[i], method="scipy")
+        np.testing.assert_allclose(
+            sol.K[i], Kr, rtol=1e-8, atol=1e-12 * np.abs(Kr).max(), err_msg=f"item {i}"
+        )
+        np.testing.assert_allclose(sol.P[i], Sr, rtol=1e-8, atol=1e-12 * np.abs(Sr).max())
+
+
+def _paper_family(N, seed):
+    rng = np.random.default_rng(seed)
+    ml = rng.uniform(20, 50, N)
+    inertia = ml * rng.uniform(1.2, 2.0, N)
+    ts = 10 ** rng.uniform(-3.3, -2, N)
+    Q = np.array([np.diag(q) for q in 10 ** rng.uniform(-2, 2, (N, 4))])
+    R = np.array([np.diag(r) for r in 10 ** rng.uniform(-2, 2, (N, 2))])
+    return ml, inertia, np.full(N, 9.81), ts, Q, R
+
+
+def test_batch_matches_40_digit_reference_on_every_gain():
+    # On the paper's plant (ts ~ 1 ms, P ~ 1e8) control.dlqr itself is off by up to ~1e-4
+    # on the small I1 gain (and ~1e-7 of |K|), so the elementwise 1e-8 check is against
+    # mpmath, and control.dlqr must be no closer to it than we are.
+    N = 12
+    ml, inertia, g, ts, Q, R = _paper_family(N, seed=7)
+    K, _, errors = design_arrays("coupled", ml, inertia, g, ts, Q, R)
+    assert errors == [None] * N
+    A, B = integrator_plant(ml, inertia, g, ts, np.eye(2))
+    for i in range(N):
+        Kd, _, _ = control.dlqr(A[i], B[i], Q[i], R[i], method="scipy")
+        Km = dlqr_mp(A[i], B[i], Q[i], R[i], Kd)
+        np.testing.assert_allclose(K[i], Km, rtol=1e-8, atol=0, err_msg=f"item {i}, ts = {ts[i]:.2g} s")
+        ours, theirs = (np.max(np.abs(k - Km) / np.abs(Km)) for k in (K[i], Kd))
+        assert ours <= max(theirs, 1e-12), f"item {i}: control.dlqr {theirs:.2g} beat us {ours:.2g}"
+
+
+def test_batch_is_more_accurate_than_control_dlqr_at_the_paper_defaults():
+    ml, inertia, g, ts = 34.29, 52.39, 9.81, 0.001
+    K, _, _ = design_arrays("coupled", ml, inertia, g, ts)
+    A, B = integrator_plant(ml, inertia, g, ts, np.eye(2))
+    Kd, _, _ = control.dlqr(A, B, np.eye(4), np.eye(2), method="scipy")
+    Km = dlqr_mp(A, B, np.eye(4), np.eye(2), Kd)
+    ours = np.max(np.abs(K[0] - Km) / np.abs(Km))
+    theirs = np.max(np.abs(Kd - Km) / np.abs(Km))
+    assert ours < 1e-10, f"batched designer off the 40-digit reference by {ours:.2g} (relative)"
+    assert ours < theirs, f"control.dlqr ({theirs:.2g}) beat the batched designer ({ours:.2g})"
+
+
+def test_one_bad_item_does_not_spoil_the_batch():
+    ml, inertia, g, ts, Q, R = _paper_family(5, seed=3)
+    Q[2] = 0.0  # integrators unweighted: (A, Q) not detectable
+    K, _, errors = design_arrays("coupled", ml, inertia, g, ts, Q, R)
+    assert [e is None for e in errors] == [True, True, False, True, True]
+    assert "not detectable" in errors[2] and "z = 1" in errors[2]
+    assert np.isnan(K[2]).all() and np.isfinite(K[[0, 1, 3, 4]]).all()
+
+
+def test_unstabilisable_system_is_named():
+    # Eq. 11 as printed: A = I, B with rank 2 < 3 leaves θ̇ - a1 - a2 untouched at z = 1.
+    B = np.array([[1.0, 1.0], [1.0, 0.0], [0.0, 1.0]])
+    with pytest.raises(DesignError, match=r"not stabilisable: the mode at z = 1 \(1·x0 -1·x1 -1·x2\)"):
+        dlqr(np.eye(3), B, np.eye(3), np.eye(2))
+
+
+def test_undetectable_system_is_named():
+    A, B = integrator_plant(34.29, 52.39, 9.81, 0.001, np.eye(2))
+    with pytest.raises(
+        DesignError, match=r"\(A, Q\) is not detectable: Q puts no weight on the mode at z = 1"
+    ):
+        dlqr(A, B, np.diag([1.0, 1.0, 0.0, 0.0]), np.eye(2), ["theta", "theta_dot", "a_left", "a_right"])
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5])
+def test_inverse_of_small_stacks(n):
+    W = np.random.default_rng(n).normal(size=(50, n, n)) + 3 * np.eye(n)
+    np.testing.assert_allclose(inv_small(W) @ W, np.broadcast_to(np.eye(n), W.shape), atol=1e-12)
