@@ -165,6 +165,7 @@ def design(
 def from_gains(K, params: BalanceParams | None = None, feet: int = 2, case: str = "custom") -> Design:
     """A ``Design`` for a gain typed by the user, u = -K x on the common state."""
     params = params or BalanceParams()
+    native("coupled", feet)  # checks feet
     K = check_matrix("K", K, (feet, feet + 2), context=f"(one row per ankle, states {common_states(feet)})")
     A, B = plant(params, feet)
     states = common_states(feet)
@@ -202,7 +203,7 @@ def design_batch(requests: list[dict]) -> list[Design | FootlabError]:
             out[i] = e
             continue
         except TypeError as e:  # unknown parameter names
-            out[i] = FootlabError(str(e).replace("__init__() ", ""))
+            out[i] = FootlabError(str(e).replace(".__init__()", ""))
             continue
         groups.setdefault((checked[0], checked[2]), []).append((i, checked))
     for (case, feet), items in groups.items():

@@ -24,6 +24,7 @@ from sim.params import BalanceParams
 
 DEFAULT_OFFSETS = (0.0, -0.5)  # N m, left and right: the paper's right-ankle miscalibration
 MAX_STEPS = 200_000  # the longest linear run (200 s at 1 kHz)
+_CHUNK = 4096  # steps per block of precomputed powers
 
 
 @dataclass(frozen=True)
@@ -94,21 +95,26 @@ def simulate(
         x0 = check_vector("x0", x0, x0.size if x0.size in (2, n) else 2, context=f"([θ0, θ̇0] or {n} states)")
         x[: x0.size] = x0
     duration = check_positive("duration", duration, "s")
+    if duration / params.ts > MAX_STEPS + 0.5:
+        raise FootlabError(
+            f"duration / ts = {duration / params.ts:.6g} steps exceeds the limit of {MAX_STEPS}"
+        )
     steps = int(round(duration / params.ts))
     if steps < 1:
         raise FootlabError(f"duration {duration} s is shorter than one time step ({params.ts} s)")
-    if steps > MAX_STEPS:
-        raise FootlabError(f"duration / ts = {steps} steps exceeds the limit of {MAX_STEPS}")
 
     M = A - B @ K
     push_row = np.zeros(n)
     push_row[1] = params.ts / params.inertia * params.length  # force at the CoM -> θ̇ step
+
     # Breakpoints where the constant input changes; a push acts on steps [on, off).
-    spans = [
-        (int(round(p.t / params.ts)), int(round((p.t + p.duration) / params.ts)), p.force) for p in pushes
-    ]
-    cuts = sorted({0, steps, *(min(max(s, 0), steps) for sp in spans for s in sp[:2])})
-    P = _powers(M, steps)
+    def step_of(t: float) -> int:  # clamped to the run first, so no overflow
+        return int(round(min(t, duration) / params.ts))
+
+    spans = [(step_of(p.t), step_of(p.t + p.duration), p.force) for p in pushes]
+    cuts = sorted({0, steps, *(s for sp in spans for s in sp[:2])})
+    # Powers in blocks of at most _CHUNK steps keep memory at O(_CHUNK n^2) for any duration.
+    P = _powers(M, min(steps, _CHUNK))
     S = np.concatenate([np.zeros((1, n, n)), np.cumsum(P[:-1], axis=0)])
     X = np.empty((steps + 1, n))
     X[0] = x
@@ -116,8 +122,9 @@ def simulate(
         for s0, s1 in zip(cuts[:-1], cuts[1:]):
             force = sum(f for on, off, f in spans if on <= s0 < off)
             c = B @ d + push_row * force
-            j = np.arange(1, s1 - s0 + 1)
-            X[s0 + 1 : s1 + 1] = P[j] @ X[s0] + S[j] @ c
+            for a in range(s0, s1, _CHUNK):
+                j = np.arange(1, min(s1 - a, _CHUNK) + 1)
+                X[a + 1 : a + j[-1] + 1] = P[j] @ X[a] + S[j] @ c
         tau = -X @ K.T + d
     load = np.full(feet, params.foot_load(feet))
     cop = cop_from_torque(tau, load)

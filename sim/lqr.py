@@ -40,7 +40,7 @@ def inv_small(W: np.ndarray) -> np.ndarray:
     pivoted LU, so ``dlqr_batch`` re-solves any item that fails its checks with LAPACK."""
     n = W.shape[-1]
     if n > 4:
-        return np.linalg.inv(W)
+        return inv_lapack(W)
     a = np.ascontiguousarray(np.moveaxis(W, 0, -1))  # [n, n, N]: each entry a contiguous vector
     out = np.empty_like(a)
     if n == 1:
@@ -94,6 +94,20 @@ def inv_small(W: np.ndarray) -> np.ndarray:
     return np.moveaxis(out, -1, 0)
 
 
+def inv_lapack(W: np.ndarray) -> np.ndarray:
+    """Pivoted-LU inverse of a stack; a singular item becomes NaN instead of failing the stack."""
+    try:
+        return np.linalg.inv(W)
+    except np.linalg.LinAlgError:
+        out = np.full_like(W, np.nan)
+        for i, w in enumerate(W):
+            try:
+                out[i] = np.linalg.inv(w)
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
 def _sda(A, B, Q, R, inv) -> tuple[np.ndarray, np.ndarray]:
     """Stabilising Riccati solutions [N, n, n] and a converged mask [N]."""
     N, n, _ = A.shape
@@ -137,7 +151,7 @@ def _gain(A, B, Q, R, P) -> tuple[np.ndarray, np.ndarray]:
     """K = (R + B'PB)^-1 B'PA and the relative Riccati residual per item."""
     with np.errstate(all="ignore"):
         BtP = _t(B) @ P
-        K = np.linalg.solve(R + BtP @ B, BtP @ A)
+        K = inv_lapack(R + BtP @ B) @ (BtP @ A)
         res = _t(A) @ P @ A - P + Q - _t(BtP @ A) @ K
         rel = np.max(np.abs(res), axis=(-2, -1)) / np.maximum(1.0, np.max(np.abs(P), axis=(-2, -1)))
     return K, rel
@@ -155,16 +169,17 @@ def dlqr_batch(A, B, Q, R, state_names: list[str] | None = None) -> BatchSolutio
     ok = done & np.isfinite(K).all(axis=(-2, -1)) & (rel <= _RESIDUAL_TOL)
     redo = np.flatnonzero(~ok)
     if redo.size:  # second chance with pivoted LU before declaring failure
-        P2, done2 = _sda(A[redo], B[redo], Q[redo], R[redo], np.linalg.inv)
+        P2, done2 = _sda(A[redo], B[redo], Q[redo], R[redo], inv_lapack)
         K2, rel2 = _gain(A[redo], B[redo], Q[redo], R[redo], P2)
         P[redo], K[redo], rel[redo] = P2, K2, rel2
         ok[redo] = done2 & np.isfinite(K2).all(axis=(-2, -1)) & (rel2 <= _RESIDUAL_TOL)
     errors: list[str | None] = [None] * N
     for i in np.flatnonzero(~ok):
-        errors[i] = diagnose(A[i], B[i], Q[i], state_names) or (
-            f"the Riccati solver did not converge (relative residual {rel[i]:.2g}); "
-            "the weights may be too ill-conditioned"
-        )
+        with np.errstate(all="ignore"):
+            errors[i] = diagnose(A[i], B[i], Q[i], state_names) or (
+                f"the Riccati solver did not converge (relative residual {rel[i]:.2g}); "
+                "the weights may be too ill-conditioned"
+            )
         K[i] = np.nan
         P[i] = np.nan
     return BatchSolution(K=K, P=P, errors=errors)

@@ -1,0 +1,140 @@
+"""The FastAPI application: routes, error handling, body-size limit, landing page.
+
+``create_app()`` builds a fresh app (tests make their own; the live lab issue adds its
+viser server to the ``lifespan``); ``app`` is the one ``footlab serve`` runs.
+"""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+from importlib.resources import files
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.api import router
+from server.schemas import MAX_BATCH, MAX_POINTS, TOO_LARGE, validation_message
+from sim.checks import FootlabError
+from sim.linear_sim import MAX_STEPS
+
+MAX_BODY = 1 << 20  # bytes per request body (1 MiB)
+STATIC = files("static")
+log = logging.getLogger("footlab")
+
+DESCRIPTION = f"""
+Gain design and simulation for *Coordinating Feet in Bipedal Balance*: a single-link
+inverted pendulum on two ankles, each with its own torque integrator.
+
+Limits: request body {MAX_BODY // 1024} KiB (HTTP 413 beyond); `/api/design/batch` at most
+{MAX_BATCH} items (HTTP 413 beyond); `/api/simulate` at most {MAX_STEPS} time steps and
+`max_points` ≤ {MAX_POINTS} samples per series (default 1000).
+
+Errors are JSON `{{"detail": "<message naming the problem>"}}`: 422 for invalid input or a
+design with no stabilising solution, 413 for size limits. Numbers that are not finite
+(a diverging custom gain) are returned as `null`.
+"""
+
+
+class BodyLimit:
+    """ASGI middleware: refuse request bodies over ``max_bytes`` with a 413.
+
+    Checks Content-Length up front and also counts the bytes actually received, so a
+    chunked upload without (or lying about) Content-Length is cut off too. The body is
+    buffered (it is at most ``max_bytes``) and replayed to the app.
+    """
+
+    def __init__(self, app, max_bytes: int = MAX_BODY):
+        self.app, self.max_bytes = app, max_bytes
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        length = dict(scope["headers"]).get(b"content-length")
+        if length is not None and not length.isdigit():
+            return await JSONResponse({"detail": "invalid Content-Length header"}, 400)(scope, receive, send)
+        if length is not None and int(length) > self.max_bytes:
+            return await self._too_large(scope, receive, send)
+        chunks, size = [], 0
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunks.append(message.get("body", b""))
+            size += len(chunks[-1])
+            if size > self.max_bytes:
+                return await self._too_large(scope, receive, send)
+            if not message.get("more_body", False):
+                break
+        body, replayed = b"".join(chunks), False
+
+        async def replay():
+            nonlocal replayed
+            if replayed:
+                return await receive()
+            replayed = True
+            return {"type": "http.request", "body": body, "more_body": False}
+
+        await self.app(scope, replay, send)
+
+    async def _too_large(self, scope, receive, send):
+        detail = f"request body too large: the limit is {self.max_bytes} bytes ({self.max_bytes // 1024} KiB)"
+        await JSONResponse({"detail": detail}, status_code=413)(scope, receive, send)
+
+
+class Assets(StaticFiles):
+    """The static package's page assets only: its ``__init__.py`` and caches are not for the web."""
+
+    SUFFIXES = (".html", ".js", ".css", ".svg")  # as the package data in pyproject.toml
+
+    def lookup_path(self, path: str):
+        return super().lookup_path(path) if path.endswith(self.SUFFIXES) else ("", None)
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI):
+    # Long-lived services (the viser lab, session threads) start here and stop after yield.
+    yield
+
+
+def create_app() -> FastAPI:
+    app = FastAPI(title="footlab", version="0.1.0", description=DESCRIPTION, lifespan=lifespan)
+    app.state.unexpected_errors = 0
+    app.include_router(router)
+    app.add_middleware(BodyLimit)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError):
+        too_large = any(e["type"] == TOO_LARGE for e in exc.errors())
+        return JSONResponse(
+            {"detail": validation_message(exc.errors())}, status_code=413 if too_large else 422
+        )
+
+    @app.exception_handler(FootlabError)
+    async def _footlab(request: Request, exc: FootlabError):
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception):
+        # A bug, not bad input: log it in full, count it (tests assert it stays 0), and
+        # answer JSON without the traceback.
+        app.state.unexpected_errors += 1
+        log.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
+        detail = f"internal error ({type(exc).__name__}); this is a bug in footlab, please report it"
+        return JSONResponse({"detail": detail}, status_code=500)
+
+    @app.get("/healthz", tags=["meta"])
+    def healthz() -> dict:
+        return {"status": "ok"}
+
+    @app.get("/", include_in_schema=False)
+    def index() -> FileResponse:
+        return FileResponse(str(STATIC / "index.html"), media_type="text/html")
+
+    app.mount("/static", Assets(directory=str(STATIC)), name="static")
+    return app
+
+
+app = create_app()

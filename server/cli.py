@@ -1,0 +1,180 @@
+"""The ``footlab`` command: ``serve`` the app, or ``design`` gains as the REST API would.
+
+``footlab design`` builds the same request model as POST /api/design and prints the same
+JSON, so the command line and the API cannot drift apart. Bad input: a message on stderr
+and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any, TextIO
+
+from pydantic import ValidationError
+
+from server.schemas import DesignRequest, design_response, finite, parse_items, validation_message
+from sim.checks import FootlabError
+from sim.design import CASES
+
+CHUNK = 500  # designs per vectorised call in a batch; also the progress-bar step
+
+
+class InputError(Exception):
+    """Bad command-line input: reported on stderr with exit code 2."""
+
+
+def _json_arg(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({e.msg}): {text!r}") from None
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, e.g. 1,1,1,1; got {text!r}"
+        ) from None
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port from 0 to 65535; got {text!r}")
+    return port
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="footlab", description="Browser lab for 'Coordinating Feet in Bipedal Balance'."
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    serve = sub.add_parser("serve", help="run the web app (REST API at /api, docs at /docs)")
+    serve.add_argument(
+        "--host", default="127.0.0.1", help="interface to bind (default: 127.0.0.1, this machine only)"
+    )
+    serve.add_argument("--port", type=_port, default=8000, help="HTTP port (default: 8000)")
+
+    d = sub.add_parser("design", help="design gains and print the JSON of POST /api/design")
+    d.add_argument("--case", help=f"one of {', '.join(CASES)} (default: coupled)")
+    for name, unit in (("ml", "kg m"), ("inertia", "kg m^2"), ("g", "m/s^2"), ("ts", "s"), ("mass", "kg")):
+        d.add_argument(f"--{name}", type=float, help=f"{unit} (default: the paper's)")
+    d.add_argument("--foot-length", type=float, help="m (default: 0.1)")
+    d.add_argument("--feet", type=int, help="number of collinear feet (default: 2)")
+    d.add_argument("--Q", type=_json_arg, metavar="JSON", help="state weight as a JSON matrix")
+    d.add_argument("--R", type=_json_arg, metavar="JSON", help="input weight as a JSON matrix")
+    d.add_argument("--Q-diag", type=_floats, metavar="a,b,...", help="diagonal of Q")
+    d.add_argument("--R-diag", type=_floats, metavar="a,b,...", help="diagonal of R")
+    d.add_argument(
+        "--batch",
+        metavar="FILE",
+        help="design many: FILE is a JSON list of design requests, or JSONL, '-' for stdin; "
+        "prints the JSON of POST /api/design/batch (no size limit here)",
+    )
+    d.add_argument(
+        "--progress", action="store_true", help="progress bar on stderr even when it is not a terminal"
+    )
+    return p
+
+
+_PARAMS = ("ml", "inertia", "g", "ts", "mass", "foot_length")
+_FIELDS = ("case", "feet", "Q", "R", "Q_diag", "R_diag")
+
+
+def _request(args: argparse.Namespace) -> dict:
+    """The POST /api/design body of the flags given (absent flags: the API's defaults)."""
+    req: dict[str, Any] = {k: getattr(args, k) for k in _FIELDS if getattr(args, k) is not None}
+    params = {k: getattr(args, k) for k in _PARAMS if getattr(args, k) is not None}
+    return {**req, "params": params} if params else req
+
+
+def _read_items(path: str) -> list:
+    try:
+        text = sys.stdin.read() if path == "-" else Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read batch file: {e}") from None
+    try:
+        items = json.loads(text)
+    except json.JSONDecodeError:  # not one JSON document: JSON Lines
+        items = []
+        for n, line in enumerate(text.splitlines(), 1):
+            if line.strip():
+                try:
+                    items.append(json.loads(line))
+                except json.JSONDecodeError as e:
+                    raise InputError(f"{path}: line {n} is not valid JSON ({e.msg})") from None
+    if isinstance(items, dict):  # the REST body itself, or JSON Lines of one line
+        items = items["items"] if set(items) == {"items"} else [items]
+    if not isinstance(items, list):
+        raise InputError(f"{path}: expected a JSON list of design requests or JSON Lines")
+    return items
+
+
+def _progress(done: int, total: int, out: TextIO) -> None:
+    width = 30
+    filled = width * done // max(total, 1)
+    out.write(f"\rdesigning [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+    if done >= total:
+        out.write("\n")
+    out.flush()
+
+
+def _design(args: argparse.Namespace) -> dict:
+    from server.api import design_items, design_one  # FastAPI is slow to import; --help need not wait
+
+    if args.batch is None:
+        try:
+            req = DesignRequest.model_validate(_request(args))
+        except ValidationError as e:
+            raise InputError(validation_message(e.errors(), "the request")) from None
+        return design_response(design_one(req))
+    if _request(args):
+        raise InputError("--batch takes every request from FILE; give no other design flags with it")
+    items = parse_items(_read_items(args.batch))
+    show = args.progress or sys.stderr.isatty()
+    results: list[dict] = []
+    for start in range(0, len(items), CHUNK):
+        results += design_items(items[start : start + CHUNK])
+        if show:
+            _progress(len(results), len(items), sys.stderr)
+    return {"results": results}
+
+
+def _serve(args: argparse.Namespace) -> None:
+    import uvicorn
+
+    from server.app import app
+
+    uvicorn.run(app, host=args.host, port=args.port)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "serve":
+        _serve(args)
+        return 0
+    try:
+        out = _design(args)
+    except (InputError, FootlabError) as e:
+        print(f"footlab design: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        sys.stdout.write(json.dumps(finite(out), allow_nan=False) + "\n")
+        sys.stdout.flush()
+    except BrokenPipeError:  # `footlab design ... | head`: the reader left, not an error
+        sys.stdout = open(os.devnull, "w")  # so the flush at exit does not raise again
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,322 @@
+"""The edge between JSON and ``sim``: pydantic request models, response dicts, error text.
+
+Pydantic lives only here. Requests are parsed strictly (no strings for numbers, no NaN or
+Infinity, no unknown fields) and turned into the keyword arguments of ``sim`` functions;
+``sim`` itself checks shapes, symmetry, definiteness and physical ranges, so its messages
+are the ones users see. Responses are plain dicts built from ``sim`` dataclasses by
+``design_response``, shared by the REST API and the CLI.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StrictInt,
+    TypeAdapter,
+    ValidationError,
+    WrapValidator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+from sim.design import CASES, Design
+from sim.linear_sim import MAX_STEPS, Push
+from sim.params import BalanceParams
+
+MAX_BATCH = 1000  # designs per POST /api/design/batch
+MAX_POINTS = 5000  # samples per series in POST /api/simulate
+_DEFAULT = BalanceParams()
+
+
+def _rectangular(m: list[list[float]]) -> list[list[float]]:
+    # numpy refuses ragged nesting with a bare ValueError; say which row is off instead.
+    for i, row in enumerate(m):
+        if len(row) != len(m[0]):
+            raise ValueError(
+                f"rows must have equal length; row 0 has {len(m[0])} entries, row {i} has {len(row)}"
+            )
+    return m
+
+
+# Strict: JSON numbers only (ints allowed), never "1.0", true, NaN or Infinity.
+Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+# sim turns seconds into steps with int(round(t / ts)), which overflows for absurd t: cap it.
+MAX_SECONDS = 1e6
+Seconds = Annotated[float, Field(strict=True, allow_inf_nan=False, le=MAX_SECONDS)]
+Vector = list[Num]
+Matrix = Annotated[list[list[Num]], AfterValidator(_rectangular)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ParamsIn(_Strict):
+    """Table I of the paper; ``sim.params.BalanceParams`` checks the ranges."""
+
+    ml: Num = Field(_DEFAULT.ml, description="mass x length, kg m")
+    inertia: Num = Field(_DEFAULT.inertia, description="rotational inertia about the ankle axis, kg m^2")
+    g: Num = Field(_DEFAULT.g, description="gravitational acceleration, m/s^2")
+    ts: Num = Field(_DEFAULT.ts, description="time step, s (at most 0.1)")
+    mass: Num | None = Field(
+        None, description="body mass on the feet, kg; null: (ml)^2 / inertia (point mass)"
+    )
+    foot_length: Num = Field(_DEFAULT.foot_length, description="heel-to-toe length, m (ankle at mid-foot)")
+
+    def to_sim(self) -> BalanceParams:
+        """The checked parameters; raises ``FootlabError``."""
+        return BalanceParams(**self.model_dump())
+
+
+class DesignRequest(_Strict):
+    """One gain design. Every field is optional; the defaults are the paper's."""
+
+    case: str = Field("coupled", description=f"one of {', '.join(CASES)}")
+    params: ParamsIn = Field(default_factory=ParamsIn)
+    feet: StrictInt = Field(2, description="number of collinear feet (cases sum, independent, coupled)")
+    Q: Matrix | None = Field(None, description="state weight on the case's native state (see /api/cases)")
+    R: Matrix | None = Field(None, description="input weight, one row per actuator of the native design")
+    Q_diag: Vector | None = Field(None, description="shortcut: the diagonal of Q")
+    R_diag: Vector | None = Field(None, description="shortcut: the diagonal of R")
+
+    @model_validator(mode="after")
+    def _one_form_per_weight(self):
+        for w in ("Q", "R"):
+            if getattr(self, w) is not None and getattr(self, f"{w}_diag") is not None:
+                raise ValueError(f"give {w} or {w}_diag, not both")
+        return self
+
+    def to_sim(self) -> dict:
+        """Keyword arguments of one ``sim.design.design_batch`` request. Params stay a dict
+        so that ``design_batch`` reports their range errors per item."""
+        return {
+            "case": self.case,
+            "params": self.params.model_dump(),
+            "feet": self.feet,
+            "Q": self.Q if self.Q is not None else self.Q_diag,
+            "R": self.R if self.R is not None else self.R_diag,
+        }
+
+
+@dataclass(frozen=True)
+class InvalidItem:
+    """A batch item that failed validation; it becomes ``{"error": ...}`` in the results."""
+
+    message: str
+
+
+def _keep_invalid(value: Any, handler) -> DesignRequest | InvalidItem:
+    # One malformed batch item must not fail the others, so its errors are kept, not raised.
+    try:
+        return handler(value)
+    except ValidationError as e:
+        return InvalidItem(validation_message(e.errors(), "a batch item"))
+
+
+BatchItem = Annotated[DesignRequest, WrapValidator(_keep_invalid)]
+parse_items = TypeAdapter(list[BatchItem]).validate_python  # no size limit: the CLI's batches
+TOO_LARGE = "too_large"  # error type the app answers with 413 rather than 422
+
+
+def _at_most_max_batch(items: Any) -> Any:
+    # Count before validating: refusing 300k items should not cost validating them first.
+    if isinstance(items, list) and len(items) > MAX_BATCH:
+        raise PydanticCustomError(
+            TOO_LARGE,
+            "batch of {n} items exceeds the limit of {limit} per request",
+            {"n": len(items), "limit": MAX_BATCH},
+        )
+    return items
+
+
+class BatchRequest(_Strict):
+    items: Annotated[list[BatchItem], BeforeValidator(_at_most_max_batch)] = Field(
+        description=f"at most {MAX_BATCH} design requests"
+    )
+
+
+class PushIn(_Strict):
+    t: Seconds = Field(description="start, s")
+    duration: Seconds = Field(description="s, > 0")
+    force: Num = Field(description="horizontal force at the centre of mass, N, + forward")
+
+    def to_sim(self) -> Push:
+        return Push(self.t, self.duration, self.force)
+
+
+class SimulateRequest(DesignRequest):
+    """A design request plus how to run it."""
+
+    engine: str = Field("linear", description="simulator; only 'linear' is available yet")
+    duration: Seconds = Field(10.0, description=f"s; at most {MAX_STEPS} time steps (duration / ts)")
+    offsets: Vector | None = Field(
+        None, description="offset torque per ankle, N m; default [0, -0.5] (paper)"
+    )
+    x0: Vector | None = Field(None, description="[theta0, theta_dot0] (rad, rad/s) or the full common state")
+    pushes: list[PushIn] = Field(default_factory=list)
+    K: Matrix | None = Field(
+        None, description="custom gain on the common state (one row per ankle); the case is then 'custom'"
+    )
+    max_points: StrictInt = Field(
+        1000, ge=2, le=MAX_POINTS, description=f"series length, at most {MAX_POINTS}"
+    )
+
+
+# Response models: for the OpenAPI document (and a contract test). Handlers return the dicts
+# below directly; re-validating large series on the way out would only cost time.
+Float = float | None  # null where the simulation diverged
+
+
+class ErrorOut(BaseModel):
+    detail: str = Field(description="what is wrong, naming the field or matrix")
+
+
+class CaseOut(BaseModel):
+    name: str
+    description: str
+    states: list[str] = Field(description="the case's native state, on which Q is defined")
+    Q_shape: tuple[int, int]
+    R_shape: tuple[int, int]
+    weights: bool = Field(description="whether Q and R apply (not for fixed gains)")
+    any_feet: bool = Field(description="whether feet != 2 is accepted")
+
+
+class CasesOut(BaseModel):
+    cases: list[CaseOut]
+    max_feet: int
+
+
+class StructureOut(BaseModel):
+    P: float = Field(description="N m / rad, mean over ankles")
+    D: float = Field(description="N m s / rad")
+    I1: float = Field(description="1/s, gain of an ankle on its own integrator")
+    I2: float = Field(description="1/s, gain on the other ankle's integrator")
+    cross_coupling: float | None = Field(description="|I2| / |I1|; null when I1 = 0")
+    symmetric: bool = Field(description="rows are permutations of each other, as Eq. 5")
+    stability_margin: float = Field(description="max |pole| over the modes that are seen")
+    spectral_radius: float = Field(description="max |pole| over all modes")
+
+
+class NativeOut(BaseModel):
+    states: list[str]
+    K: list[list[float]] = Field(description="the gain as the paper states the case")
+    Q: list[list[float]] | None = Field(description="weights used; null for fixed gains")
+    R: list[list[float]] | None
+
+
+class DesignOut(BaseModel):
+    case: str
+    feet: int
+    params: dict[str, float]
+    states: list[str] = Field(description="the common state [theta, theta_dot, a_left, a_right]")
+    K: list[list[float]] = Field(description="gain on the common state, u = -K x, one row per ankle")
+    native: NativeOut
+    poles: list[tuple[float, float]] = Field(description="closed-loop eigenvalues [re, im]")
+    hidden: list[bool] = Field(description="per pole: a mode no torque, angle or velocity ever shows")
+    stable: bool
+    structure: StructureOut
+
+
+class ItemErrorOut(BaseModel):
+    error: str
+
+
+class BatchOut(BaseModel):
+    results: list[DesignOut | ItemErrorOut] = Field(description='a design or {"error": ...}, in order')
+
+
+class SummaryOut(BaseModel):
+    duration: float
+    final: dict[str, Float]
+    peak: dict[str, Float]
+    settling_time: dict[str, Float] = Field(description="s; null if the signal does not settle")
+    finite: bool
+    fell: bool
+    events: list[dict[str, Any]] = Field(description="predicted heel/toe lifts {t, kind, foot}")
+    stable: bool = Field(description="the design's closed loop is stable")
+
+
+class SimulateOut(BaseModel):
+    engine: str
+    design: DesignOut
+    summary: SummaryOut
+    series: dict[str, list[Float]] = Field(description="t, theta, tau_left, ..., decimated to max_points")
+
+
+def design_response(d: Design) -> dict:
+    """The JSON of POST /api/design for one ``sim.design.Design``."""
+    s = d.structure
+    return {
+        "case": d.case,
+        "feet": d.feet,
+        "params": d.params.to_dict(),
+        "states": d.states,
+        "K": d.K.tolist(),
+        "native": {
+            "states": d.native_states,
+            "K": d.native_K.tolist(),
+            "Q": None if d.Q is None else d.Q.tolist(),
+            "R": None if d.R is None else d.R.tolist(),
+        },
+        "poles": [[float(p.real), float(p.imag)] for p in s.poles],
+        "hidden": [bool(h) for h in s.hidden],  # per pole: a mode no torque or θ ever shows
+        "stable": s.stable,
+        "structure": {
+            "P": s.P,
+            "D": s.D,
+            "I1": s.I1,
+            "I2": s.I2,
+            "cross_coupling": s.cross_coupling,
+            "symmetric": s.symmetric,
+            "stability_margin": s.stability_margin,
+            "spectral_radius": s.spectral_radius,
+        },
+    }
+
+
+def finite(obj: Any) -> Any:
+    """``obj`` with every non-finite float replaced by None: JSON has no NaN or Infinity."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite(v) for v in obj]
+    return obj
+
+
+def _where(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else f".{part}" if out else str(part)
+    return out
+
+
+def validation_message(errors: list[dict], whole: str = "the request body, sent as application/json,") -> str:
+    """One line naming every invalid field, e.g. ``Q[0][1]: Input should be a finite number``;
+    ``whole`` names the object itself when it is not an object at all."""
+    lines = []
+    for e in errors:
+        loc = tuple(e.get("loc", ()))
+        if loc[:1] == ("body",):
+            loc = loc[1:]
+        if e["type"] == "json_invalid":
+            lines.append(f"invalid JSON body: {e.get('ctx', {}).get('error', e['msg'])}")
+            continue
+        if not loc and e["type"] in ("missing", "model_attributes_type", "model_type", "dict_type"):
+            lines.append(f"{whole} must be a JSON object (e.g. {{}})")
+            continue
+        msg = e["msg"].removeprefix("Value error, ")
+        given = e.get("input")
+        if e["type"] != "missing" and isinstance(given, (str, int, float, bool)) and len(repr(given)) <= 40:
+            msg += f"; got {given!r}"
+        lines.append(f"{_where(loc)}: {msg}" if loc else msg)
+    return "; ".join(lines)

@@ -1,0 +1,184 @@
+"""The ``footlab`` command: as a subprocess for start-up, exit codes and ``serve``; through
+``main()`` in-process for the many flag cases (same code path, no second of start-up each)."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from server.app import create_app
+from server.cli import main
+from sim.design import K_PAPER
+
+with warnings.catch_warnings():
+    warnings.filterwarnings("ignore", "Using `httpx` with `starlette.testclient`")
+    from fastapi.testclient import TestClient
+
+_SCRIPT = Path(sys.executable).with_name("footlab")
+FOOTLAB = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "server.cli"]
+
+
+def footlab(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([*FOOTLAB, *args], input=stdin, capture_output=True, text=True, timeout=60)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with TestClient(create_app()) as c:
+        yield c
+
+
+def test_help_lists_commands():
+    r = footlab("--help")
+    assert r.returncode == 0 and "serve" in r.stdout and "design" in r.stdout
+
+
+def run_main(capsys, *args: str) -> tuple[int, str, str]:
+    """``footlab ARGS`` in this process: the same code path, without a second of start-up."""
+    try:
+        code = main(list(args))
+    except SystemExit as e:  # argparse errors and --help
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_design_prints_the_rest_json(client):
+    r = footlab("design")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out == client.post("/api/design", json={}).json()
+    np.testing.assert_array_equal(np.round(np.array(out["K"])[:, :2]), K_PAPER[:, :2])
+
+
+def test_design_flags_map_to_the_request(client, capsys):
+    args = "--case coupled --feet 3 --ml 30 --mass 25 --Q-diag 1,1,2,2,2 --R-diag 1,1,1".split()
+    code, out, err = run_main(capsys, "design", *args)
+    assert code == 0, err
+    body = {"feet": 3, "params": {"ml": 30, "mass": 25}, "Q_diag": [1, 1, 2, 2, 2], "R_diag": [1, 1, 1]}
+    assert json.loads(out) == client.post("/api/design", json=body).json()
+
+    code, out, err = run_main(
+        capsys, "design", "--case", "sum", "--Q", "[[1,0,0],[0,1,0],[0,0,1]]", "--R", "[[2]]"
+    )
+    assert code == 0, err
+    assert json.loads(out)["native"]["R"] == [[2.0]]
+
+
+def test_bad_flag_exits_2_with_a_message():
+    r = footlab("design", "--bogus")
+    assert r.returncode == 2 and r.stdout == ""
+    assert "unrecognized arguments: --bogus" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["design", "--Q-diag", "1,x"], ["--Q-diag", "comma-separated numbers"]),
+        (["design", "--Q", "[[1,"], ["--Q", "not valid JSON"]),
+        (["design", "--feet", "two"], ["--feet", "invalid int"]),
+        (["design", "--Q-diag", "1,1,1"], ["Q diagonal", "length 4"]),
+        (["design", "--ml", "nan"], ["params.ml", "finite"]),
+        (["design", "--ts", "-1"], ["ts", "> 0"]),
+        (["design", "--case", "nope"], ["unknown case 'nope'"]),
+        (["design", "--Q-diag", "0,0,0,0"], ["not detectable"]),
+        (["design", "--Q", "[[1]]", "--Q-diag", "1,1,1,1"], ["Q or Q_diag"]),
+        (["design", "--batch", "/nonexistent/batch.json"], ["cannot read batch file"]),
+        (["design", "--batch", "-", "--case", "sum"], ["--batch", "no other design flags"]),
+        (["serve", "--port", "99999"], ["--port", "0 to 65535"]),
+        (["frobnicate"], ["invalid choice", "frobnicate"]),
+    ],
+)
+def test_bad_input_exits_2_with_a_message(capsys, args, words):
+    code, out, err = run_main(capsys, *args)
+    assert code == 2 and out == "", (out, err)
+    assert "Traceback" not in err
+    for w in words:
+        assert w in err, f"{w!r} not in {err!r}"
+
+
+def test_batch_jsonl_from_stdin_with_progress(client):
+    items = [{"case": "coupled", "Q_diag": [1, 1, 1, 1 + i / 1000]} for i in range(1200)]
+    items[600] = {"case": "coupled", "Q": [[1]]}
+    r = footlab("design", "--batch", "-", "--progress", stdin="\n".join(map(json.dumps, items)))
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)["results"]
+    assert len(res) == 1200 and "(4, 4)" in res[600]["error"]
+    assert res[1199] == client.post("/api/design", json=items[1199]).json()
+    assert "500/1200" in r.stderr and "1200/1200" in r.stderr  # chunks of 500
+
+
+def test_batch_json_list_file(tmp_path, client, capsys):
+    items = [{}, {"case": "sum"}, {"params": {"ml": "x"}}, 7]
+    path = tmp_path / "batch.json"
+    path.write_text(json.dumps(items))
+    code, out, err = run_main(capsys, "design", "--batch", str(path))
+    assert code == 0, err
+    assert json.loads(out) == client.post("/api/design/batch", json={"items": items}).json()
+    assert "a batch item must be a JSON object" in json.loads(out)["results"][3]["error"]
+    assert err == ""  # no progress bar when stderr is not a terminal
+
+
+def test_batch_accepts_the_rest_body_and_one_line(tmp_path, capsys):
+    path = tmp_path / "one.jsonl"
+    for text, n in (('{"items": [{}, {"case": "sum"}]}', 2), ('{"case": "sum"}\n', 1)):
+        path.write_text(text)
+        code, out, err = run_main(capsys, "design", "--batch", str(path))
+        assert code == 0, err
+        assert len(json.loads(out)["results"]) == n
+    path.write_bytes(b"\xff\xfe[]")
+    code, _, err = run_main(capsys, "design", "--batch", str(path))
+    assert code == 2 and "cannot read batch file" in err
+
+
+def test_bad_jsonl_line_names_the_line(tmp_path, capsys):
+    path = tmp_path / "batch.jsonl"
+    path.write_text('{"case": "sum"}\n{"case": \n')
+    code, _, err = run_main(capsys, "design", "--batch", str(path))
+    assert code == 2 and "line 2" in err
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_serve_answers_healthz():
+    port = _free_port()
+    proc = subprocess.Popen(
+        [*FOOTLAB, "serve", "--host", "127.0.0.1", "--port", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 20
+        while True:
+            assert proc.poll() is None, f"footlab serve exited: {proc.stderr.read()}"
+            try:
+                r = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1)
+                break
+            except httpx.TransportError:
+                assert time.monotonic() < deadline, "footlab serve did not answer within 20 s"
+                time.sleep(0.1)
+        assert r.status_code == 200 and r.json() == {"status": "ok"}
+        d = httpx.post(f"http://127.0.0.1:{port}/api/design", json={"case": "sum"}, timeout=10)
+        assert d.status_code == 200 and d.json()["case"] == "sum"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+        proc.stderr.close()
