@@ -88,7 +88,7 @@ def main() -> None:
     sim = bench_simulate(a.repeats * 4)
     print(
         f"POST /api/simulate (linear, 10 s at 1 kHz): median {statistics.median(sim):.1f} ms in the server "
-        f"(x-process-time-ms; goal < 50 ms), {len(sim)} requests"
+        f"(Server-Timing; goal < 50 ms), {len(sim)} requests"
     )
 
 

@@ -432,3 +432,18 @@ def test_landing_page(client):
     assert "http://" not in page and "https://" not in page, "no CDN: the page must work offline"
     assert client.get("/static/index.html").text == page
     assert client.get("/static/__init__.py").status_code == 404
+
+
+def test_docs_work_offline(client):
+    # /docs is Swagger UI from static/vendor (FastAPI's default pulls it from a CDN)
+    page = client.get("/docs").text
+    assert "cdn." not in page and "https://" not in page
+    for asset in ("/static/vendor/swagger-ui/swagger-ui-bundle.js", "/static/vendor/swagger-ui/swagger-ui.css"):
+        assert asset in page and client.get(asset).status_code == 200
+    assert client.get("/openapi.json").json()["info"]["title"] == "footlab"
+
+
+def test_server_timing_header(client):
+    r = post(client, "/api/simulate", {"case": "coupled"})
+    name, dur = r.headers["server-timing"].split(";dur=")
+    assert name == "app" and 0 < float(dur) < 60_000
