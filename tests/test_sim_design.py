@@ -95,7 +95,8 @@ def test_symmetric_weights_give_eq5_symmetry(ml, ratio, ts, q, r):
     p = BalanceParams(ml=ml, inertia=ml * ratio, ts=ts)
     K = design("coupled", p, Q=[q[0], q[1], q[2], q[2]], R=[r, r]).K
     np.testing.assert_allclose(K[0, :2], K[1, :2], rtol=1e-9)
-    np.testing.assert_allclose(K[0, 2:], K[1, 3:1:-1], rtol=1e-8, atol=1e-12 * np.abs(K).max())
+    # I1 can be 1e6 times smaller than P (ts = 0.2 ms): float64 resolves it only to ~1e-12 |K|
+    np.testing.assert_allclose(K[0, 2:], K[1, 3:1:-1], rtol=1e-8, atol=1e-10 * np.abs(K).max())
 
 
 @pytest.mark.parametrize(
