@@ -12,19 +12,25 @@ The model is generated from ``BipedParams`` as an MJCF string (no file I/O). Lay
   (the convention of ``sim.metrics``: heel and toe edges at ∓foot_length / 2) and
   ``ankle_height`` above the sole. One collision box per foot (named geom and site
   ``left_foot``/``right_foot``, menagerie style) and one torque motor per ankle.
+- Each ankle has a ±0.4 rad range and 0.02 kg m^2 armature (an actuator's reflected
+  inertia). Without it the 0.5 kg foot is so light that MuJoCo's soft joint limit cannot
+  hold it against a diverging motor (case 3) and the foot spins through; with the feet
+  flat the two armatures add 0.04 kg m^2 to I (0.08%).
 - The hinge axis is -y and the motor gear +1, so a positive motor force is a torque on
   the body about +y, i.e. the paper's τ > 0 pushing the body forward (θ > 0 is a forward
   lean, rotation about +y). ``tests/test_mujoco.py`` checks this sign on the model.
 - Scene (menagerie style, apart from the robot): a floor plane with friction, a light,
-  and one support box per foot, disabled until a support-change scenario enables it.
+  and one support box per foot (a mocap body), parked below the floor until a
+  support-change scenario raises it.
 
 Mass distribution. The paper gives only m·l and I about the ankle axis; a point mass
 (BalanceParams' reading) is not a body. We use human segment proportions (legs, pelvis,
 torso, arms, head; fractions of mass and of height in ``SEGMENTS``) scaled by a height H
 and a mass M. With a = Σ f_i z_i and b = Σ f_i (z_i² + k_i²) of the unit template
 (k_i the segment's own radius of gyration about y), m·l = M H a and I = M H² b, so
-H = (I / m l)(a / b) and M = m l / (H a). On Table I that is a 2.34 m tall body of
-27.1 kg (the paper's numbers are those of a tall, top-heavy pendulum). If
+H = (I / m l)(a / b) and M = m l / (H a). On Table I that is a body 2.33 m tall (ankle
+axis to crown) of 27.4 kg, CoM 1.25 m above the ankles: I / (m l) = 1.528 m is the
+pendulum length of a tall body. Feet (0.5 kg each) are not part of the pendulum. If
 ``BalanceParams.mass`` is given, M is that mass, H comes from m·l = M H a, and the
 torso's pitch inertia absorbs the difference I - M H² b (it must stay > 0).
 """
@@ -79,7 +85,12 @@ class Segment:
 
 @dataclass(frozen=True)
 class BipedParams:
-    """The biped's parameters: the paper's pendulum plus feet, stance and contact."""
+    """The biped's parameters: the paper's pendulum plus feet, stance and contact.
+
+    Stance: 20 cm between ankle centres (about hip width; Fig. 5's side-by-side feet).
+    Sideways nothing is actuated: the body is passively stable while its CoM stays over
+    the 28 cm wide base (stance + foot width), i.e. up to ~6° of roll at the CoM height.
+    """
 
     balance: BalanceParams = field(default_factory=BalanceParams)  # m·l, I, g, ts, foot length
     foot_width: float = 0.08  # m
@@ -87,6 +98,8 @@ class BipedParams:
     ankle_height: float = 0.08  # m, ankle axis above the sole
     foot_mass: float = 0.5  # kg per foot (carried by the floor, not part of the pendulum)
     friction: float = 1.0  # sliding friction coefficient, foot on floor
+    ankle_range: float = 0.4  # rad, ankle joint limit either way (a human's is about 20-30°)
+    ankle_armature: float = 0.02  # kg m^2, reflected actuator inertia at each ankle
     torque_limit: float | None = None  # N m per ankle; None: unlimited
     fall_angle: float = 0.35  # rad, total tilt of the body past which it has fallen
     contact_timeconst: float = 0.02  # s, MuJoCo solref time constant of the foot contacts
@@ -101,6 +114,8 @@ class BipedParams:
             ("foot_mass", "kg"),
             ("friction", ""),
             ("fall_angle", "rad"),
+            ("ankle_range", "rad"),
+            ("ankle_armature", "kg m^2"),
             ("contact_timeconst", "s"),
         ):
             check_positive(name, getattr(self, name), unit)
@@ -207,11 +222,16 @@ def _segments(p: BipedParams) -> tuple[Segment, ...]:
             continue
         if name == "torso":
             if inert[1] + extra <= 0:
+                # The torso's own pitch inertia scales as (m l)^2 / M, like M H^2 b: the
+                # smallest mass is where they cancel the deficit I - M H^2 b.
+                a, b = _template()
+                c = inert[1] / (M * H**2)
+                m_min = (b - c) * p.balance.ml**2 / (a**2 * p.balance.inertia)
                 raise FootlabError(
                     f"no body of human proportions has m l = {p.balance.ml} kg m, I = "
                     f"{p.balance.inertia} kg m^2 and mass {M} kg: the torso would need a pitch "
-                    f"inertia of {inert[1] + extra:.3g} kg m^2; lower the mass (it must exceed "
-                    f"(m l)^2 / I = {p.balance.ml**2 / p.balance.inertia:.4g} kg by a margin) or leave it None"
+                    f"inertia of {inert[1] + extra:.3g} kg m^2; the mass must exceed {m_min:.4g} kg "
+                    "(or leave it None)"
                 )
             inert = inert + np.array([extra, extra, 0.0])
         out.append(Segment(name, m, shape, (0.0, 0.0, z * H), mjsize, tuple(inert)))
@@ -241,6 +261,7 @@ def body_inertial(p: BipedParams) -> tuple[float, np.ndarray, np.ndarray]:
 
 FEET = ("left", "right")
 SUPPORT_DEPTH = 0.05  # m, thickness of a support box
+SUPPORT_PARK = -1.0  # m, centre height of an unused support box (out of reach, below the floor)
 
 
 def mjcf(p: BipedParams) -> str:
@@ -275,21 +296,25 @@ def mjcf(p: BipedParams) -> str:
         )
         feet.append(f"""
       <body name="{side}_foot" pos="0 {y:.6g} 0">
-        <joint name="{side}_ankle" type="hinge" axis="0 -1 0"/>
+        <joint name="{side}_ankle" type="hinge" axis="0 -1 0" range="{-p.ankle_range:.6g} {p.ankle_range:.6g}"
+               armature="{p.ankle_armature:.6g}" solimplimit="0.95 0.99 0.001"/>
         <inertial pos="0 0 {-h / 2:.6g}" mass="{p.foot_mass:.6g}" diaginertia="{fi[0]:.6g} {fi[1]:.6g} {fi[2]:.6g}"/>
         <geom name="{side}_foot" class="collision" type="box" size="{L / 2:.6g} {W / 2:.6g} {h / 2:.6g}" pos="0 0 {-h / 2:.6g}"/>
         <geom name="{side}_foot_visual" class="visual" type="box" size="{L / 2:.6g} {W / 2:.6g} {h / 2:.6g}" pos="0 0 {-h / 2:.6g}" rgba="0.2 0.2 0.25 1"/>
         <site name="{side}_foot" pos="0 0 {-h:.6g}" size="0.005"/>
         <site name="{side}_ankle" pos="0 0 0" size="0.005"/>
       </body>""")
+    # Support boxes ride on mocap bodies (moved through mjData.mocap_pos: static world geoms
+    # keep their compile-time bounding volumes). Parked at SUPPORT_PARK below the floor.
     supports = "".join(
-        f'<geom name="{side}_support" class="support" type="box" size="{L:.6g} {W:.6g} {SUPPORT_DEPTH / 2:.6g}" '
-        f'pos="0 {y:.6g} {-SUPPORT_DEPTH / 2:.6g}"/>'
+        f'<body name="{side}_support" mocap="true" pos="0 {y:.6g} {SUPPORT_PARK:.6g}">'
+        f'<geom name="{side}_support" class="support" type="box" size="{L:.6g} {W:.6g} {SUPPORT_DEPTH / 2:.6g}"/></body>'
         for side, y in zip(FEET, (p.stance_width / 2, -p.stance_width / 2), strict=True)
     )
     sensors = "".join(
         f'<contact name="{side}_contact" geom1="{side}_foot" num="1" data="found force torque pos" reduce="netforce"/>'
         f'<framepos name="{side}_ankle_pos" objtype="site" objname="{side}_ankle"/>'
+        f'<actuatorfrc name="{side}_ankle_torque" actuator="{side}_ankle"/>'
         for side in FEET
     )
     return f"""<mujoco model="footlab_biped">
@@ -303,7 +328,7 @@ def mjcf(p: BipedParams) -> str:
             solref="{p.contact_timeconst:.6g} 1" rgba="0.5 0.2 0.2 0.3"/>
     </default>
     <default class="body_collision"><geom contype="1" conaffinity="0" group="3" density="0" rgba="0.5 0.2 0.2 0.3"/></default>
-    <default class="support"><geom contype="0" conaffinity="0" group="1" rgba="0.55 0.5 0.4 1"/></default>
+    <default class="support"><geom contype="1" conaffinity="1" group="1" priority="1" rgba="0.55 0.5 0.4 1"/></default>
   </default>
   <worldbody>
     <light name="sun" pos="0 -2 4" dir="0 0.4 -1" directional="true"/>

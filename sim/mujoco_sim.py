@@ -16,10 +16,13 @@ number of contacts, the net force the foot exerts on what it touches and its poi
 application (the CoP), all in the world frame (checked on a box on a plane in
 ``tests/test_mujoco.py``). The ground reaction on the foot is minus that force. A foot's
 CoP is reported forward of its ankle (world x), as ``sim.metrics`` expects; its contact
-state is ``air`` (no contact), ``flat`` (3 or more of the sole box's corners touch), or
-else ``toe`` / ``heel`` by the side of the ankle its CoP is on (the heel or the toe has
-lifted). A state must hold ``DWELL_STEPS`` steps to count, so contact chatter at an edge
-does not flood the events.
+state is ``air`` (no contact), ``flat`` (3 or more of the sole box's corners touch, or
+one side edge: the body has rolled), or ``toe`` / ``heel`` when only the corners at one
+end touch (CoP more than a quarter foot in front of / behind the ankle). A state must
+hold ``DWELL_STEPS`` steps to count, so contact chatter at an edge does not flood the
+events. Falls (tilt past ``fall_angle``, CoM below half its standing height, or a
+non-finite state) are events too; the motors then go limp and, with ``auto_reset``, the
+robot is put back in quiet stance ``reset_delay`` later.
 
 The per-step Python work is kept to a few float operations: the control law uses
 precomputed indices into numpy views of mjData, and each step's sensordata row is copied
@@ -33,11 +36,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sim.biped import FEET, SUPPORT_DEPTH, BipedParams, build
+from sim.biped import FEET, SUPPORT_DEPTH, SUPPORT_PARK, BipedParams, build
 from sim.checks import FootlabError, check_matrix, check_positive, check_vector
 from sim.design import Design, design
 from sim.linear_sim import DEFAULT_OFFSETS, Push
 from sim.metrics import Run
+from sim.params import BalanceParams
 
 CONTACT_STATES = ("flat", "heel", "toe", "air")  # codes 0..3 in the state arrays
 _ENTER_EVENT = {1: "toe_lift", 2: "heel_lift", 3: "airborne"}  # entering heel-only: the toe lifted
@@ -45,6 +49,7 @@ DWELL_STEPS = 10  # a contact state counts once it has held this many steps (10 
 LOW_FRACTION = 0.5  # fallen if the body's CoM drops below this fraction of its standing height
 MAX_STEPS = 600_000  # longest run (10 min at 1 kHz)
 CHUNK = 8192  # steps per inner loop call (bounds the buffers)
+MAX_EVENTS = 10_000  # a live sim keeps the latest events only
 
 SCENARIOS = {
     "short_foot": "one foot's contact region shortened (its sole cut at heel and/or toe)",
@@ -63,10 +68,10 @@ class Scenario:
     t: float = 0.0  # s, when ``run`` switches it on
     heel_cut: float = 0.03  # m of sole removed at the heel (short_foot)
     toe_cut: float = 0.0  # m of sole removed at the toe (short_foot)
-    pad_timeconst: float = 0.25  # s, contact time constant of the pad (compliant_pad; floor: 0.02)
+    pad_timeconst: float = 0.1  # s, contact time constant of the pad (floor: 0.02): 2.5 mm sink
     pad_dampratio: float = 1.0  # damping ratio of the pad
-    height: float = 0.01  # m the support rises (raised_support)
-    ramp: float = 0.2  # s over which it rises
+    height: float = 0.003  # m the support rises (raised_support); the body rolls by height / stance
+    ramp: float = 0.5  # s over which it rises
 
     def __post_init__(self) -> None:
         if self.kind not in SCENARIOS:
@@ -168,7 +173,7 @@ class BipedSim:
         self.auto_reset = bool(auto_reset)
         self.reset_delay = check_positive("reset_delay", reset_delay, "s") if reset_delay else 0.0
         self._rng = np.random.default_rng(seed)
-        self.noise = noise or Noise()
+        self.set_noise(noise)
 
         adr = {m.sensor(i).name: int(m.sensor_adr[i]) for i in range(m.nsensor)}
         self._ns = int(m.nsensordata)
@@ -189,14 +194,17 @@ class BipedSim:
             )
             for s in FEET
         }
-        self._support_pos = {s: m.geom_pos[self._geom[f"{s}_support"]].copy() for s in FEET}
-        self._ankle_dof = [
-            int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{s}_ankle")]) for s in FEET
-        ]
+        self._body = int(m.body("body").id)
+        self._mocap = {s: int(m.body_mocapid[m.body(f"{s}_support").id]) for s in FEET}
+        self._i_tau = [adr[f"{s}_ankle_torque"] for s in FEET]
+        jnt = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{s}_ankle") for s in FEET]
+        self._ankle_dof = [int(m.jnt_dofadr[j]) for j in jnt]
+        self._ankle_qpos = [int(m.jnt_qposadr[j]) for j in jnt]
 
         self._home_qpos, self._home_ctrl = self._settle()
         self._com_home = None
-        self.events: list[dict] = []
+        self.events: list[dict] = []  # {"t": s, "kind": ..., "foot": "left" | "right" | None}
+        self.fall_reason: str | None = None  # of the last fall: tilt | body too low | non-finite state
         self.scenario: Scenario | None = None
         self._ramp: tuple | None = None
         self._push_until = -1
@@ -231,21 +239,25 @@ class BipedSim:
     def _reset_state(self, x0=None) -> None:
         mj, m, d = self._mj, self.model, self.data
         t = self._steps * self.ts
+        mocap = d.mocap_pos.copy()  # the scenario's supports stay where they are
         mj.mj_resetData(m, d)
+        d.mocap_pos[:] = mocap
         d.qpos[:] = self._home_qpos
         if x0 is not None:
             th, thd = float(x0[0]), float(x0[1])
             # Tilt the body about the ankle axis, feet kept flat (ankle hinge about -y).
             d.qpos[3:7] = (math.cos(th / 2), 0.0, math.sin(th / 2), 0.0)
-            for i in self._ankle_dof:
-                d.qpos[m.dof_jntid[i] and m.jnt_qposadr[m.dof_jntid[i]]] = th
-                d.qvel[i] = thd
-            d.qvel[4] = thd  # body angular velocity about its y axis
-            # The body frame origin is the ankle axis; with feet flat it must stay put.
+            # The body frame origin is the ankle axis, so this keeps the ankles in place;
+            # the hinges (axis -y) turn back by θ so the soles stay flat and still.
+            for iq, iv in zip(self._ankle_qpos, self._ankle_dof, strict=True):
+                d.qpos[iq] = th
+                d.qvel[iv] = thd
+            d.qvel[4] = thd  # body angular velocity about its own y axis
         d.time = t
         mj.mj_forward(m, d)
         self._a = [0.0, 0.0]
         self._fallen_at = -1
+        self._last = None
         self._state_run = [[0, 0] for _ in FEET]
         self._stable = [0, 0]
 
@@ -265,34 +277,40 @@ class BipedSim:
         self.model.actuator_ctrlrange[:] = (-lim, lim)
 
     def set_noise(self, noise: Noise | None) -> None:
+        if noise is not None and not isinstance(noise, Noise):
+            raise FootlabError(f"noise must be a sim.mujoco_sim.Noise or None; got {type(noise).__name__}")
         self.noise = noise or Noise()
 
-    def push(self, force: float, duration: float = 0.1) -> None:
-        """Start a horizontal push now: ``force`` N (+ forward) for ``duration`` s, applied at
-        height l = I / (m l) above the ankle axis, as the linear engine pushes."""
-        Push(0.0, duration, force)  # validates
-        mj, m, d = self._mj, self.model, self.data
-        b = self.params.balance
-        body = 1
+    def push(self, force: float, duration: float = 0.1, lateral: float = 0.0) -> None:
+        """Start a horizontal push now: ``force`` N forward (and ``lateral`` N to the left)
+        for ``duration`` s, at height l = I / (m l) above the ankle axis, as the linear
+        engine pushes. The point and moment are fixed at the push's start (the body turns
+        by far less than a degree during a push it survives)."""
+        Push(0.0, duration, force)  # validates force and duration
+        if not math.isfinite(lateral):
+            raise FootlabError(f"push lateral must be finite; got {lateral}")
+        d = self.data
+        body = self._body
         R = d.xmat[body].reshape(3, 3)
-        point = d.xpos[body] + R @ np.array([0.0, 0.0, b.length])
-        F = np.array([float(force), 0.0, 0.0])
+        point = d.xpos[body] + R @ np.array([0.0, 0.0, self.params.balance.length])
+        F = np.array([float(force), float(lateral), 0.0])
         d.xfrc_applied[body, :3] = F
-        d.xfrc_applied[body, 3:] = np.cross(point - d.xipos[body], F)
+        d.xfrc_applied[body, 3:] = np.cross(point - d.xipos[body], F)  # xfrc acts at the CoM
         self._push_until = self._steps + max(1, int(round(duration / self.ts)))
-        del mj
 
     def set_scenario(self, scenario: Scenario | None) -> None:
         """Switch the support change now (None: back to two flat feet on the floor)."""
+        if scenario is not None and not isinstance(scenario, Scenario):
+            raise FootlabError(
+                f"scenario must be a sim.mujoco_sim.Scenario or None; got {type(scenario).__name__}"
+            )
         m = self.model
         for s in FEET:
             g = self._geom[f"{s}_foot"]
             size, pos, solref = self._foot_defaults[s]
             m.geom_size[g], m.geom_pos[g], m.geom_solref[g] = size, pos, solref
             m.geom_contype[g] = m.geom_conaffinity[g] = 1
-            sg = self._geom[f"{s}_support"]
-            m.geom_contype[sg] = m.geom_conaffinity[sg] = 0
-            m.geom_pos[sg] = self._support_pos[s]
+            self.data.mocap_pos[self._mocap[s], 2] = SUPPORT_PARK
         self._ramp = None
         self.scenario = scenario
         if scenario is None:
@@ -312,17 +330,17 @@ class BipedSim:
         elif scenario.kind == "removed_support":
             m.geom_contype[g] = m.geom_conaffinity[g] = 0
         elif scenario.kind == "raised_support":
-            sg = self._geom[f"{scenario.foot}_support"]
-            m.geom_contype[sg] = m.geom_conaffinity[sg] = 1
             n = max(1, int(round(scenario.ramp / self.ts)))
-            self._ramp = (sg, self._steps, n, scenario.height)
+            self._ramp = (self._mocap[scenario.foot], self._steps, n, scenario.height)
 
     def reset(self, x0=None) -> None:
         """Back to quiet stance (optionally tilted: x0 = [θ0, θ̇0]), integrators zero. The
         clock, gains, offsets and scenario carry on; a ``reset`` event is logged."""
+        if x0 is not None:
+            x0 = check_vector("x0", x0, 2, context="([θ0 rad, θ̇0 rad/s])")
         self._reset_state(x0)
         self._clear_push()
-        self.events.append({"t": self._steps * self.ts, "kind": "reset", "foot": None})
+        self.events.append({"t": float(self._steps * self.ts), "kind": "reset", "foot": None})
 
     def _clear_push(self) -> None:
         self.data.xfrc_applied[:] = 0
@@ -346,9 +364,11 @@ class BipedSim:
         fallen flag into ``rec``; then derive contact events from it."""
         mj, m, d = self._mj, self.model, self.data
         step1, step2 = mj.mj_step1, mj.mj_step2
-        sd, ctrl, warn = d.sensordata, d.ctrl, d.warning.number
+        sd, ctrl = d.sensordata, d.ctrl
+        item = sd.item  # Python floats: arithmetic on numpy scalars costs several times more
         ns = self._ns
         izx, izz, iwy, icom = self._i_zx, self._i_zz, self._i_wy, self._i_comz
+        itL, itR = self._i_tau
         k00, k01, k02, k03, k10, k11, k12, k13 = self._k
         dL, dR = self.offsets
         aL, aR = self._a
@@ -357,73 +377,81 @@ class BipedSim:
         base = self._steps
         n = rec.shape[0]
         nz = self.noise
+        noise = None
         if nz.active:
             noise = self._rng.standard_normal((n, 4)) * (nz.theta, nz.theta_dot, nz.torque, nz.torque)
-        else:
-            noise = None
-        warn0 = int(warn[3] + warn[4] + warn[5])
         fallen_at = self._fallen_at
         reset_steps = max(1, int(round(self.reset_delay / ts)))
+        push_until, ramping = self._push_until, self._ramp is not None
         atan2 = math.atan2
         for i in range(n):
             s = base + i
-            if s == self._push_until:
+            if s == push_until:
                 self._clear_push()
-            if self._ramp is not None:
-                self._ramp_support(s)
+            if ramping:
+                ramping = self._ramp_support(s)
             step1(m, d)
             if fallen_at < 0:
-                th = atan2(sd[izx], sd[izz])
-                thd = sd[iwy]
+                th = atan2(item(izx), item(izz))
+                thd = item(iwy)
                 if noise is not None:
                     th += noise[i, 0]
                     thd += noise[i, 1]
-                ctrl[0] = dL - (k00 * th + k01 * thd + k02 * aL + k03 * aR)
-                ctrl[1] = dR - (k10 * th + k11 * thd + k12 * aL + k13 * aR)
-            else:
-                ctrl[0] = ctrl[1] = 0.0  # fallen: the motors go limp
+                uL = dL - (k00 * th + k01 * thd + k02 * aL + k03 * aR)
+                uR = dR - (k10 * th + k11 * thd + k12 * aL + k13 * aR)
+                if uL - uL == 0.0 and uR - uR == 0.0:  # finite: NaN never reaches MuJoCo
+                    ctrl[0] = uL
+                    ctrl[1] = uR
+                else:
+                    ctrl[0] = ctrl[1] = 0.0
+                    aL = math.nan
             step2(m, d)
-            row = rec[i]
-            row[:ns] = sd
-            row[ns] = aL
-            row[ns + 1] = aR
-            row[ns + 2] = fallen_at >= 0
+            rec[i, :ns] = sd
             if fallen_at < 0:
-                tL, tR = d.actuator_force[0], d.actuator_force[1]
+                rec[i, ns:] = (aL, aR, 0.0)
+                tL, tR = item(itL), item(itR)
                 if noise is not None:
                     tL += noise[i, 2]
                     tR += noise[i, 3]
                 aL += ts * tL
                 aR += ts * tR
-                bad = int(warn[3] + warn[4] + warn[5]) != warn0
-                if bad or sd[izz] < cos_fall or sd[icom] < low_z or not (aL - aL == 0.0 and aR - aR == 0.0):
+                # MuJoCo resets mjData (time 0) when its state blows up; we keep time running.
+                blown = d.time < s * ts
+                if blown or sd[izz] < cos_fall or sd[icom] < low_z or not (aL - aL == 0.0 and aR - aR == 0.0):
                     fallen_at = s
-                    why = (
+                    ctrl[0] = ctrl[1] = 0.0  # fallen: the motors go limp
+                    self.fall_reason = (
                         "non-finite state"
-                        if bad or not math.isfinite(aL + aR)
+                        if blown or not math.isfinite(aL + aR)
                         else ("tilt" if sd[izz] < cos_fall else "body too low")
                     )
-                    self.events.append({"t": (s + 1) * ts, "kind": "fall", "foot": None, "why": why})
-                    if bad:
-                        warn0 = int(warn[3] + warn[4] + warn[5])
-                        fallen_at = s - reset_steps  # MuJoCo reset the data already: reset now
-            elif self.auto_reset and s - fallen_at >= reset_steps:
-                self._steps = s + 1
-                self.reset()
-                aL = aR = 0.0
-                fallen_at = -1
+                    self.events.append({"t": float((s + 1) * ts), "kind": "fall", "foot": None})
+                    if blown:
+                        fallen_at = s - reset_steps  # the state is gone already: reset now
+            else:
+                rec[i, ns:] = (aL, aR, 1.0)
+                if self.auto_reset and s - fallen_at >= reset_steps:
+                    self._steps = s + 1
+                    self.reset()
+                    aL = aR = 0.0
+                    fallen_at = -1
+                    push_until = -1
         self._a = [aL, aR]
         self._fallen_at = fallen_at
         self._steps = base + n
         self._last = rec[n - 1].copy()
         self._contact_events(rec, base)
+        if len(self.events) > MAX_EVENTS:
+            del self.events[:-MAX_EVENTS]
 
-    def _ramp_support(self, s: int) -> None:
-        sg, start, n, height = self._ramp
+    def _ramp_support(self, s: int) -> bool:
+        """Move a rising support to its height at step s; False once it is there."""
+        k, start, n, height = self._ramp
         frac = min(1.0, (s - start) / n)
-        self.model.geom_pos[sg, 2] = height * frac - SUPPORT_DEPTH / 2
+        self.data.mocap_pos[k, 2] = height * frac - SUPPORT_DEPTH / 2
         if frac >= 1.0:
             self._ramp = None
+        return self._ramp is not None
 
     # -- sensing ------------------------------------------------------------------------------
     def decode(self, rec: np.ndarray) -> dict[str, np.ndarray]:
@@ -434,6 +462,7 @@ class BipedSim:
             "theta_dot": rec[:, self._i_wy],
             "com_height": rec[:, self._i_comz],
             "integrators": rec[:, ns : ns + 2],
+            "tau": rec[:, self._i_tau],  # applied (actuator force = paper sign, gear 1)
             "fallen": rec[:, ns + 2] > 0.5,
         }
         found, grf, cop, copw, load = [], [], [], [], []
@@ -450,7 +479,12 @@ class BipedSim:
         found = np.stack(found, 1)
         cop = np.stack(cop, 1)
         load = np.stack(load, 1)
-        state = np.where(found == 0, 3, np.where(found >= 3, 0, np.where(cop >= 0, 2, 1)))
+        # 1-2 contacts: the sole's heel corners (CoP behind the ankle), toe corners (in front),
+        # or one side edge (CoP mid-foot: sagittally still flat, the body has rolled).
+        edge = self.params.foot_length / 4
+        state = np.where(
+            found == 0, 3, np.where((found >= 3) | (np.abs(cop) < edge), 0, np.where(cop > 0, 2, 1))
+        )
         total = load.sum(1)
         with np.errstate(invalid="ignore", divide="ignore"):
             joint = np.where(
@@ -466,10 +500,6 @@ class BipedSim:
             cop_joint=joint,
         )
         return out
-
-    def _torques(self, rec: np.ndarray) -> np.ndarray:
-        """Applied ankle torques of the rows: the integrator increments (a_{t+1} - a_t) / ts."""
-        raise NotImplementedError
 
     def _contact_events(self, rec: np.ndarray, base: int) -> None:
         st = self.decode(rec)["state"]
@@ -491,9 +521,17 @@ class BipedSim:
                     first = base + s1 - held  # the step where this state began
                     k = min(max(first - base, 0), len(col) - 1)
                     if cand in _ENTER_EVENT and not fallen[k]:
-                        self.events.append({"t": first * self.ts, "kind": _ENTER_EVENT[cand], "foot": name})
+                        self.events.append(
+                            {"t": float(first * self.ts), "kind": _ENTER_EVENT[cand], "foot": name}
+                        )
             self._state_run[j] = [cand, held]
         self.events.sort(key=lambda e: e["t"])
+
+    def frames(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """World pose (position m, quaternion wxyz) of each body, for a viewer: ``body``,
+        ``left_foot``, ``right_foot``, ``left_support``, ``right_support``. Copies."""
+        d, m = self.data, self.model
+        return {m.body(i).name: (d.xpos[i].copy(), d.xquat[i].copy()) for i in range(1, m.nbody)}
 
     def state(self) -> dict[str, float]:
         """The controller's state x = [θ, θ̇, a_left, a_right] now (noise-free)."""
@@ -539,7 +577,7 @@ class BipedSim:
 
 def run(
     controller: Design | np.ndarray | str = "coupled",
-    params: BipedParams | None = None,
+    params: BipedParams | BalanceParams | None = None,
     offsets=None,
     x0=None,
     duration: float = 10.0,
@@ -556,7 +594,13 @@ def run(
     ``tau`` is the applied ankle torque, ``cop``/``load`` the measured per-foot CoP and
     vertical load, ``events`` the contact and fall events, and ``extra_series`` holds
     ``contact_left``/``contact_right`` (flat | heel | toe | air per sample).
+
+    ``params`` may be a ``BalanceParams`` (the biped's other fields at their defaults), as
+    the linear engine takes; None uses the Design's. ``x0`` is [θ0, θ̇0] or the full
+    [θ0, θ̇0, a_left0, a_right0].
     """
+    if isinstance(params, BalanceParams):
+        params = BipedParams(balance=params)
     if params is None:
         params = BipedParams(balance=controller.params) if isinstance(controller, Design) else BipedParams()
     duration = check_positive("duration", duration, "s")
@@ -580,8 +624,11 @@ def run(
         auto_reset=auto_reset,
     )
     if x0 is not None:
-        x0 = check_vector("x0", x0, 2, context="([θ0, θ̇0])")
-        sim._reset_state(x0)
+        x0 = np.asarray(x0, float)
+        x0 = check_vector("x0", x0, x0.size if x0.size in (2, 4) else 2, context="([θ0, θ̇0] or 4 states)")
+        sim._reset_state(x0[:2])
+        if x0.size == 4:
+            sim._a = [float(x0[2]), float(x0[3])]
     ts = sim.ts
     T = steps + 1
     actions: dict[int, list] = {}
@@ -591,7 +638,6 @@ def run(
         actions.setdefault(int(round(sc.t / ts)), []).append(("scenario", sc))
     cuts = sorted({0, T, *(k for k in actions if 0 <= k < T)})
     rec = np.empty((T, sim._ns + 3))
-    taus = np.empty((T, 2))
     for s0, s1 in zip(cuts[:-1], cuts[1:], strict=True):
         for kind, obj in actions.get(s0, []):
             if kind == "push":
@@ -601,15 +647,7 @@ def run(
         for c0 in range(s0, s1, CHUNK):
             c1 = min(s1, c0 + CHUNK)
             sim._advance(rec[c0:c1])
-            taus[c0:c1] = np.nan  # filled below from the integrator increments
     dec = sim.decode(rec)
-    # Applied torque of each step: the increment of its integrator (exact, noise-free
-    # runs) is not available across resets, so read it back from the actuator-force
-    # sensor-free path: τ_t = (a_{t+1} - a_t) / ts, with the last step's torque repeated.
-    a = dec["integrators"]
-    tau = np.empty_like(a)
-    tau[:-1] = np.diff(a, axis=0) / ts
-    tau[-1] = tau[-2] if T > 1 else 0.0
     cont = {
         f"contact_{name}": [CONTACT_STATES[int(v)] for v in dec["state"][:, j]] for j, name in enumerate(FEET)
     }
@@ -617,11 +655,11 @@ def run(
         t=np.arange(T) * ts,
         theta=dec["theta"],
         theta_dot=dec["theta_dot"],
-        tau=tau,
+        tau=dec["tau"],
         cop=dec["cop"],
         cop_joint=dec["cop_joint"],
         load=dec["load"],
-        integrators=a,
+        integrators=dec["integrators"],
         foot_length=params.foot_length,
         events=list(sim.events),
         extra_series=cont,
