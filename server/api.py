@@ -18,6 +18,7 @@ from fastapi.responses import JSONResponse
 from server.schemas import (
     MAX_BATCH,
     MAX_POINTS,
+    MUJOCO_MAX_SECONDS,
     BatchOut,
     BatchRequest,
     CasesOut,
@@ -34,6 +35,7 @@ from sim.checks import FootlabError
 from sim.design import ANY_FEET, CASES, MAX_FEET, Design, design_batch, from_gains, native, weight_shapes
 from sim.linear_sim import MAX_STEPS, simulate
 from sim.metrics import Run, series, summarise
+from sim.mujoco_sim import run as mujoco_run
 
 # Every route may answer 422 (bad input, unsolvable design) or 413 (too large) with {"detail"}.
 ERRORS = {422: {"model": ErrorOut}, 413: {"model": ErrorOut}}
@@ -106,13 +108,32 @@ def _controller(req: SimulateRequest) -> Design:
 
 
 def _linear(d: Design, req: SimulateRequest) -> Run:
+    for field in ("scenarios", "torque_limit"):
+        if getattr(req, field):
+            raise FootlabError(f"{field} need engine 'mujoco'; the linear model has flat, rigid feet")
     return simulate(
         d, offsets=req.offsets, x0=req.x0, duration=req.duration, pushes=[p.to_sim() for p in req.pushes]
     )
 
 
+def _mujoco(d: Design, req: SimulateRequest) -> Run:
+    if req.duration > MUJOCO_MAX_SECONDS:
+        raise FootlabError(
+            f"duration {req.duration:g} s exceeds the MuJoCo engine's limit of {MUJOCO_MAX_SECONDS:g} s per request"
+        )
+    return mujoco_run(
+        d,
+        offsets=req.offsets,
+        x0=req.x0,
+        duration=req.duration,
+        pushes=[p.to_sim() for p in req.pushes],
+        scenarios=[s.to_sim() for s in req.scenarios],
+        torque_limit=req.torque_limit,
+    )
+
+
 # Simulators by request name; each takes the design and the request and returns a sim Run.
-ENGINES: dict[str, Callable[[Design, SimulateRequest], Run]] = {"linear": _linear}
+ENGINES: dict[str, Callable[[Design, SimulateRequest], Run]] = {"linear": _linear, "mujoco": _mujoco}
 
 
 @router.get(
@@ -155,7 +176,9 @@ def design_many(req: BatchRequest):
 @router.post(
     "/simulate",
     summary="Design (or take a custom K) and simulate",
-    description=f"Engines: `linear` (Eqs. 1-4 in closed loop). Duration: at most {MAX_STEPS} time "
+    description="Engines: `linear` (Eqs. 1-4 in closed loop) and `mujoco` (the MuJoCo biped, at most "
+    f"{MUJOCO_MAX_SECONDS:g} s; `summary.events` lists heel_lift, toe_lift, airborne, fall and reset "
+    f"events and `series` adds `contact_left`/`contact_right`: flat, heel, toe or air). Duration: at most {MAX_STEPS} time "
     f"steps (duration / ts). `series` is decimated to `max_points` samples (default 1000, at most "
     f"{MAX_POINTS}). Non-finite numbers (a diverging custom K) are null. With `K`, the case is "
     "'custom' and `feet` defaults to the number of rows of K.",
@@ -164,9 +187,7 @@ def design_many(req: BatchRequest):
 def simulate_(req: SimulateRequest):
     engine = ENGINES.get(req.engine)
     if engine is None:
-        raise FootlabError(
-            f"unknown engine {req.engine!r}: only {', '.join(map(repr, ENGINES))} is available yet"
-        )
+        raise FootlabError(f"unknown engine {req.engine!r}: choose one of {', '.join(map(repr, ENGINES))}")
     d = _controller(req)
     with numerics("simulation"):
         run = engine(d, req)

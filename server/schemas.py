@@ -29,6 +29,7 @@ from pydantic_core import PydanticCustomError
 
 from sim.design import CASES, Design
 from sim.linear_sim import MAX_STEPS, Push
+from sim.mujoco_sim import SCENARIOS, Scenario
 from sim.params import BalanceParams
 
 MAX_BATCH = 1000  # designs per POST /api/design/batch
@@ -143,6 +144,9 @@ class BatchRequest(_Strict):
     )
 
 
+MUJOCO_MAX_SECONDS = 60.0  # s of simulated time per REST request on the MuJoCo engine (~1 s of CPU)
+
+
 class PushIn(_Strict):
     t: Seconds = Field(description="start, s")
     duration: Seconds = Field(description="s, > 0")
@@ -152,10 +156,29 @@ class PushIn(_Strict):
         return Push(self.t, self.duration, self.force)
 
 
+class ScenarioIn(_Strict):
+    kind: str = Field(description=f"one of {', '.join(SCENARIOS)} (engine 'mujoco' only)")
+    foot: str = Field("right", description="'left' or 'right'")
+    t: Seconds = Field(0.0, description="s, when the support changes")
+    heel_cut: Num | None = Field(None, description="m of sole removed at the heel (short_foot)")
+    toe_cut: Num | None = Field(None, description="m of sole removed at the toe (short_foot)")
+    height: Num | None = Field(None, description="m the support rises (raised_support)")
+
+    def to_sim(self) -> Scenario:
+        given = {k: v for k, v in self.model_dump().items() if v is not None}
+        return Scenario(**given)
+
+
 class SimulateRequest(DesignRequest):
     """A design request plus how to run it."""
 
-    engine: str = Field("linear", description="simulator; only 'linear' is available yet")
+    engine: str = Field(
+        "linear",
+        description="'linear' (Eqs. 1-4) or 'mujoco' (the MuJoCo biped: feet that rock and lift; "
+        f"at most {MUJOCO_MAX_SECONDS:g} s per request)",
+    )
+    scenarios: list[ScenarioIn] = Field(default_factory=list, description="support changes (engine 'mujoco')")
+    torque_limit: Num | None = Field(None, description="N m per ankle (engine 'mujoco'); default none")
     duration: Seconds = Field(10.0, description=f"s; at most {MAX_STEPS} time steps (duration / ts)")
     offsets: Vector | None = Field(
         None, description="offset torque per ankle, N m; default [0, -0.5] (paper)"

@@ -100,22 +100,30 @@ def edge_events(run: Run) -> list[dict]:
 
 
 def summarise(run: Run) -> dict:
-    """Final values, peaks (max |y|), settling times and events of a run."""
+    """Final values, peaks (max |y|), settling times and events of a run.
+
+    A foot in the air has no CoP (NaN); that is not divergence, so ``finite`` ignores it.
+    ``fell`` is a lean past ``FALL_ANGLE``, a non-finite state, or a "fall" event.
+    """
     sig = run.signals()
-    finite = np.all([np.all(np.isfinite(v)) for v in sig.values()])
+    airborne = run.load <= 0
+    finite = all(np.all(np.isfinite(v)) for k, v in sig.items() if not k.startswith("cop")) and bool(
+        np.all(np.isfinite(run.cop) | airborne)
+    )
     final, peak, settle = {}, {}, {}
     for name, y in sig.items():
-        floor = _FLOOR[name.split("_")[0]]
         final[name] = float(y[-1])
-        peak[name] = float(np.max(np.abs(y))) if y.size else 0.0
-        settle[name] = settling_time(run.t, y, floor)
+        with np.errstate(invalid="ignore"):
+            peak[name] = float(np.nanmax(np.abs(y))) if np.any(np.isfinite(y)) else float("nan")
+        settle[name] = settling_time(run.t, y, _FLOOR[name.split("_")[0]])
+    fell = not finite or not peak["theta"] <= FALL_ANGLE or any(e["kind"] == "fall" for e in run.events)
     return {
         "duration": float(run.t[-1] - run.t[0]),
         "final": final,
         "peak": peak,
         "settling_time": settle,
         "finite": bool(finite),
-        "fell": bool(not finite or peak["theta"] > FALL_ANGLE),
+        "fell": bool(fell),
         "events": list(run.events),
     }
 

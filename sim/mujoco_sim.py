@@ -586,11 +586,13 @@ def run(
     noise: Noise | None = None,
     seed: int = 0,
     auto_reset: bool = True,
+    torque_limit: float | None = None,
 ) -> Run:
     """Simulate ``duration`` s on the biped and return a ``sim.metrics.Run``.
 
     Arguments as ``sim.linear_sim.simulate`` plus ``scenarios`` (each switched on at its
-    ``t``; a later one replaces an earlier one), ``noise`` and ``auto_reset``. The Run's
+    ``t``; a later one replaces an earlier one), ``noise``, ``auto_reset`` and
+    ``torque_limit`` (N m per ankle). The Run's
     ``tau`` is the applied ankle torque, ``cop``/``load`` the measured per-foot CoP and
     vertical load, ``events`` the contact and fall events, and ``extra_series`` holds
     ``contact_left``/``contact_right`` (flat | heel | toe | air per sample).
@@ -623,6 +625,7 @@ def run(
         seed=seed,
         auto_reset=auto_reset,
     )
+    sim.set_torque_limit(torque_limit)
     if x0 is not None:
         x0 = np.asarray(x0, float)
         x0 = check_vector("x0", x0, x0.size if x0.size in (2, 4) else 2, context="([θ0, θ̇0] or 4 states)")

@@ -323,7 +323,6 @@ BAD = [
     ("design", b"\xff\xfe", ["invalid JSON"]),
     ("design/batch", {}, ["items", "required"]),
     ("design/batch", {"items": {}}, ["items", "valid list"]),
-    ("simulate", {"engine": "mujoco"}, ["'mujoco'", "only 'linear'"]),
     ("simulate", {"duration": MAX_STEPS * 0.001 + 1}, ["steps", str(MAX_STEPS)]),
     ("simulate", {"duration": 1e306}, ["duration", "less than or equal"]),
     (
@@ -438,7 +437,10 @@ def test_docs_work_offline(client):
     # /docs is Swagger UI from static/vendor (FastAPI's default pulls it from a CDN)
     page = client.get("/docs").text
     assert "cdn." not in page and "https://" not in page
-    for asset in ("/static/vendor/swagger-ui/swagger-ui-bundle.js", "/static/vendor/swagger-ui/swagger-ui.css"):
+    for asset in (
+        "/static/vendor/swagger-ui/swagger-ui-bundle.js",
+        "/static/vendor/swagger-ui/swagger-ui.css",
+    ):
         assert asset in page and client.get(asset).status_code == 200
     assert client.get("/openapi.json").json()["info"]["title"] == "footlab"
 
@@ -447,3 +449,55 @@ def test_server_timing_header(client):
     r = post(client, "/api/simulate", {"case": "coupled"})
     name, dur = r.headers["server-timing"].split(";dur=")
     assert name == "app" and 0 < float(dur) < 60_000
+
+
+# --- the MuJoCo engine ----------------------------------------------------------------------
+
+
+def test_mujoco_engine_same_fields_plus_events_and_contacts(client):
+    lin = post(client, "/api/simulate", {"case": "independent", "duration": 5}).json()
+    r = post(
+        client, "/api/simulate", {"case": "independent", "engine": "mujoco", "duration": 5, "max_points": 500}
+    )
+    assert r.status_code == 200, r.text
+    out = strict_json(r.text)
+    assert set(out["summary"]["final"]) == set(lin["summary"]["final"])
+    assert set(out["series"]) == set(lin["series"]) | {"contact_left", "contact_right"}
+    kinds = {(e["kind"], e["foot"]) for e in out["summary"]["events"]}
+    # case 3 on the robot: the left foot rocks back onto its heel, the right onto its toe
+    assert {("toe_lift", "left"), ("heel_lift", "right")} <= kinds, kinds
+    assert {"heel", "toe"} <= set(out["series"]["contact_left"]) | set(out["series"]["contact_right"])
+
+
+def test_mujoco_engine_coupled_aligns_the_feet(client):
+    body = {"case": "coupled", "engine": "mujoco", "duration": 10, "max_points": 100}
+    f = post(client, "/api/simulate", body).json()["summary"]["final"]
+    assert abs(f["cop_left"] - f["cop_right"]) < 1e-3 and abs(f["theta"]) < 1e-3
+
+
+@pytest.mark.parametrize(
+    "body, words",
+    [
+        ({"engine": "mujoco", "duration": 61}, "limit of 60 s"),
+        ({"engine": "mujoco", "feet": 3}, "the biped has 2 feet"),
+        ({"engine": "mujoco", "scenarios": [{"kind": "nope"}]}, "unknown scenario 'nope'"),
+        ({"engine": "linear", "scenarios": [{"kind": "short_foot"}]}, "scenarios need engine 'mujoco'"),
+        ({"engine": "mujoco", "torque_limit": -1}, "torque_limit must be finite and > 0"),
+        ({"engine": "quantum"}, "unknown engine 'quantum': choose one of 'linear', 'mujoco'"),
+    ],
+)
+def test_mujoco_engine_bad_input(client, body, words):
+    r = post(client, "/api/simulate", body)
+    assert r.status_code == 422 and words in r.json()["detail"], r.text
+
+
+def test_mujoco_scenario_and_torque_limit(client):
+    body = {
+        "engine": "mujoco",
+        "duration": 3,
+        "torque_limit": 50.0,
+        "scenarios": [{"kind": "short_foot", "foot": "right", "t": 1.0, "heel_cut": 0.02}],
+        "max_points": 50,
+    }
+    r = post(client, "/api/simulate", body)
+    assert r.status_code == 200 and not r.json()["summary"]["fell"], r.text
