@@ -50,7 +50,11 @@ def bench_loop(args) -> float:
 
 
 def bench_simulate(repeats: int) -> list[float]:
-    from fastapi.testclient import TestClient
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # starlette's httpx/httpx2 notice
+        from fastapi.testclient import TestClient
 
     from server.app import create_app
 
@@ -61,9 +65,7 @@ def bench_simulate(repeats: int) -> list[float]:
         for _ in range(repeats):
             r = client.post("/api/simulate", json=body)
             assert r.status_code == 200, r.text
-            times.append(
-                float(r.headers["x-process-time-ms"]) if "x-process-time-ms" in r.headers else np.nan
-            )
+            times.append(float(r.headers["server-timing"].split("dur=")[1]))  # ms inside the app
     return times
 
 
