@@ -16,6 +16,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.api import router
 from server.schemas import MAX_BATCH, MAX_POINTS, TOO_LARGE, validation_message
@@ -146,6 +147,14 @@ def create_app() -> FastAPI:
         return JSONResponse(
             {"detail": validation_message(exc.errors())}, status_code=413 if too_large else 422
         )
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        # FastAPI answers a body it cannot decode with 400 "error parsing the body": that is
+        # invalid input like any other (422), said plainly.
+        if exc.status_code == 400 and request.url.path.startswith("/api/"):
+            return JSONResponse({"detail": "request body is not valid JSON (UTF-8 text expected)"}, 422)
+        return JSONResponse({"detail": exc.detail}, exc.status_code, headers=getattr(exc, "headers", None))
 
     @app.exception_handler(FootlabError)
     async def _footlab(request: Request, exc: FootlabError):

@@ -501,3 +501,8 @@ def test_mujoco_scenario_and_torque_limit(client):
     }
     r = post(client, "/api/simulate", body)
     assert r.status_code == 200 and not r.json()["summary"]["fell"], r.text
+
+
+def test_undecodable_body_is_a_422(client):
+    r = post(client, "/api/design", raw=b"\xff\xfe{not json")
+    assert r.status_code == 422 and "not valid JSON" in r.json()["detail"]
