@@ -11,6 +11,7 @@ reported with a message, never returned as garbage.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,6 +174,11 @@ def dlqr_batch(A, B, Q, R, state_names: list[str] | None = None) -> BatchSolutio
         K2, rel2 = _gain(A[redo], B[redo], Q[redo], R[redo], P2)
         P[redo], K[redo], rel[redo] = P2, K2, rel2
         ok[redo] = done2 & np.isfinite(K2).all(axis=(-2, -1)) & (rel2 <= _RESIDUAL_TOL)
+    for i in np.flatnonzero(~ok):  # last chance, one by one: scipy's QZ solver, then Newton
+        rescued = _rescue(A[i], B[i], Q[i], R[i], P[i])
+        if rescued is not None:
+            P[i], K[i], rel[i] = rescued
+            ok[i] = True
     errors: list[str | None] = [None] * N
     for i in np.flatnonzero(~ok):
         with np.errstate(all="ignore"):
@@ -183,6 +189,39 @@ def dlqr_batch(A, B, Q, R, state_names: list[str] | None = None) -> BatchSolutio
         K[i] = np.nan
         P[i] = np.nan
     return BatchSolution(K=K, P=P, errors=errors)
+
+
+def _rescue(A, B, Q, R, P0, newton_steps: int = 4):
+    """(P, K, rel) for one problem the doubling could not solve to tolerance, or None.
+
+    Candidates: the doubling's own P and scipy's ``solve_discrete_are`` (QZ, balanced);
+    each stabilising one is polished by Newton-Kleinman (Hewer) steps, whose Stein
+    equations scipy solves, and accepted only if it passes the same checks."""
+    from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
+
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ill-conditioning warnings: the checks below decide
+        candidates = [P0]
+        try:
+            candidates.append(solve_discrete_are(A, B, Q, R))
+        except (ValueError, np.linalg.LinAlgError):
+            pass
+        for P in candidates:
+            if not np.all(np.isfinite(P)):
+                continue
+            for _ in range(newton_steps + 1):
+                K, rel = _gain(A[None], B[None], Q[None], R[None], P[None])
+                K, rel = K[0], float(rel[0])
+                if not np.all(np.isfinite(K)) or np.max(np.abs(np.linalg.eigvals(A - B @ K))) >= 1:
+                    break
+                if rel <= _RESIDUAL_TOL:
+                    return (P + P.T) / 2, K, rel
+                try:
+                    Ac = A - B @ K
+                    P = solve_discrete_lyapunov(Ac.T, Q + K.T @ R @ K)
+                except (ValueError, np.linalg.LinAlgError):
+                    break
+    return None
 
 
 def dlqr(A, B, Q, R, state_names: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -212,10 +251,18 @@ def diagnose(A, B, Q, state_names: list[str] | None = None) -> str | None:
                 f"the system is not stabilisable: the mode at z = {z} "
                 f"({_combo(w, names)}) cannot be moved by any input"
             )
-        if np.linalg.norm(Q @ v) <= 1e-12 * max(1.0, float(np.max(np.abs(Q)))) * np.linalg.norm(v):
+        weight = np.linalg.norm(Q @ v) / np.linalg.norm(v)
+        qmax = float(np.max(np.abs(Q)))
+        if weight <= 1e-300:
             return (
                 f"(A, Q) is not detectable: Q puts no weight on the mode at z = {z} "
                 f"({_combo(v, names)}), so nothing makes LQR stabilise it; give it weight in Q"
+            )
+        if weight <= 1e-12 * qmax:
+            return (
+                f"(A, Q) is numerically undetectable: Q's weight on the mode at z = {z} "
+                f"({_combo(v, names)}) is {weight / qmax:.1g} of its largest weight, below what "
+                "double precision can resolve; bring the weights within ~1e12 of each other"
             )
     return None
 

@@ -107,3 +107,41 @@ def test_undetectable_system_is_named():
 def test_inverse_of_small_stacks(n):
     W = np.random.default_rng(n).normal(size=(50, n, n)) + 3 * np.eye(n)
     np.testing.assert_allclose(inv_small(W) @ W, np.broadcast_to(np.eye(n), W.shape), atol=1e-12)
+
+
+def test_ill_conditioned_weights_give_a_checked_answer_or_a_reason():
+    # weights from 1e-12 to 1e12: every answer must be a stabilising solution of its own
+    # Riccati equation, checked here independently; anything else must say why.
+    rng = np.random.default_rng(11)
+    N = 300
+    Q = np.array([np.diag(q) for q in 10.0 ** rng.uniform(-12, 12, (N, 4))])
+    R = np.array([np.diag(r) for r in 10.0 ** rng.uniform(-12, 12, (N, 2))])
+    A, B = integrator_plant(34.29, 52.39, 9.81, 0.001, np.eye(2))
+    A, B = np.broadcast_to(A, (N, 4, 4)), np.broadcast_to(B, (N, 4, 2))
+    sol = dlqr_batch(A, B, Q, R)
+    solved = 0
+    for i in range(N):
+        if sol.errors[i]:
+            assert "Riccati" in sol.errors[i] or "detectable" in sol.errors[i], sol.errors[i]
+            assert np.isnan(sol.K[i]).all()
+            continue
+        solved += 1
+        K, P = sol.K[i], sol.P[i]
+        assert np.max(np.abs(np.linalg.eigvals(A[i] - B[i] @ K))) < 1, f"item {i}: not stabilising"
+        K_from_P = np.linalg.solve(R[i] + B[i].T @ P @ B[i], B[i].T @ P @ A[i])
+        np.testing.assert_allclose(K, K_from_P, rtol=1e-6, atol=1e-9 * np.abs(K).max())
+    assert solved > 0.9 * N, f"only {solved}/{N} designs solved"
+
+
+def test_nearly_unstabilisable_input_is_solved_or_refused_clearly():
+    A, B = integrator_plant(34.29, 52.39, 9.81, 0.001, np.eye(2))
+    for eps in (1e-3, 1e-9, 0.0):
+        Bn = B.copy()
+        Bn[3, 1] = eps * 0.001  # the right ankle's torque barely reaches its integrator
+        Bn[2, 1] = eps * 0.001
+        sol = dlqr_batch(A[None], Bn[None], np.eye(4)[None], np.eye(2)[None])
+        if sol.errors[0] is None:
+            assert np.max(np.abs(np.linalg.eigvals(A - Bn @ sol.K[0]))) < 1
+        else:
+            assert "not stabilisable" in sol.errors[0] or "Riccati" in sol.errors[0]
+    assert "not stabilisable" in sol.errors[0], "eps = 0: a_right is unreachable and sits at z = 1"
