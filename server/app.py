@@ -7,12 +7,14 @@ viser server to the ``lifespan``); ``app`` is the one ``footlab serve`` runs.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from contextlib import asynccontextmanager
 from importlib.resources import files
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -126,7 +128,14 @@ async def lifespan(app: FastAPI):
     yield
 
 
-def create_app() -> FastAPI:
+def cors_origins_from_env() -> list[str]:
+    """Origins allowed to call the API from other sites' pages: none unless the operator
+    lists them, comma-separated, in FOOTLAB_CORS_ORIGINS."""
+    return [o.strip() for o in os.environ.get("FOOTLAB_CORS_ORIGINS", "").split(",") if o.strip()]
+
+
+def create_app(cors_origins: list[str] | None = None) -> FastAPI:
+    """The app; ``cors_origins`` (default: FOOTLAB_CORS_ORIGINS) opens CORS to those origins only."""
     # docs_url=None: /docs is served below from the vendored Swagger UI, not from a CDN.
     app = FastAPI(
         title="footlab",
@@ -139,6 +148,14 @@ def create_app() -> FastAPI:
     app.state.unexpected_errors = 0
     app.include_router(router)
     app.add_middleware(BodyLimit)
+    origins = cors_origins_from_env() if cors_origins is None else cors_origins
+    if origins:  # closed by default: no CORS headers at all
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=origins,
+            allow_methods=["GET", "POST"],
+            allow_headers=["content-type"],
+        )
     app.add_middleware(ServerTiming)
 
     @app.exception_handler(RequestValidationError)

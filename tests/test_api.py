@@ -506,3 +506,16 @@ def test_mujoco_scenario_and_torque_limit(client):
 def test_undecodable_body_is_a_422(client):
     r = post(client, "/api/design", raw=b"\xff\xfe{not json")
     assert r.status_code == 422 and "not valid JSON" in r.json()["detail"]
+
+
+def test_cors_is_closed_by_default_and_opens_only_to_listed_origins(client, monkeypatch):
+    pre = {"Origin": "https://evil.example", "Access-Control-Request-Method": "POST"}
+    r = client.options("/api/design", headers=pre)
+    assert "access-control-allow-origin" not in r.headers
+    assert "access-control-allow-origin" not in client.get("/healthz", headers={"Origin": "https://evil.example"}).headers
+    monkeypatch.setenv("FOOTLAB_CORS_ORIGINS", "https://class.example, https://demo.example")
+    with TestClient(create_app()) as c:
+        ok = c.options("/api/design", headers={**pre, "Origin": "https://demo.example"})
+        assert ok.headers["access-control-allow-origin"] == "https://demo.example"
+        bad = c.options("/api/design", headers=pre)
+        assert "access-control-allow-origin" not in bad.headers
