@@ -165,11 +165,12 @@ def dlqr_batch(A, B, Q, R, state_names: list[str] | None = None) -> BatchSolutio
     """
     A, B, Q, R = (np.asarray(x, dtype=float) for x in (A, B, Q, R))
     N = A.shape[0]
-    P, done = _sda(A, B, Q, R, inv_small)
+    # Cofactors pay off only for large stacks: per call they cost ~25 numpy operations.
+    P, done = _sda(A, B, Q, R, inv_small if N >= 64 else inv_lapack)
     K, rel = _gain(A, B, Q, R, P)
     ok = done & np.isfinite(K).all(axis=(-2, -1)) & (rel <= _RESIDUAL_TOL)
     redo = np.flatnonzero(~ok)
-    if redo.size:  # second chance with pivoted LU before declaring failure
+    if redo.size and N >= 64:  # second chance with pivoted LU before declaring failure
         P2, done2 = _sda(A[redo], B[redo], Q[redo], R[redo], inv_lapack)
         K2, rel2 = _gain(A[redo], B[redo], Q[redo], R[redo], P2)
         P[redo], K[redo], rel[redo] = P2, K2, rel2

@@ -46,11 +46,15 @@ def analyse(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> Structure:
     hidden = seen <= 1e-9 * np.linalg.norm(C) * np.linalg.norm(vecs, axis=0)
     mags = np.abs(poles)
     margin = float(np.max(mags[~hidden], initial=0.0))
-    perm_ok = all(
-        np.allclose(np.sort(K[i, 2:]), np.sort(K[0, 2:]), rtol=1e-9, atol=1e-12)
-        and np.isclose(K[i, 2 + i], K[0, 2], rtol=1e-9, atol=1e-12)
-        for i in range(feet)
-    ) and np.allclose(K[:, :2], K[0, :2], rtol=1e-9, atol=1e-12)
+    # Eq. 5's symmetry, to what double precision resolves of the whole gain (I1 can be
+    # 1e6 times smaller than P): equal P, D and own-integrator gains, permuted cross terms.
+    tol = 1e-9 * float(np.max(np.abs(K)))
+    cross = np.sort(integ, axis=1)
+    perm_ok = (
+        np.all(np.abs(K[:, :2] - K[0, :2]) <= tol)
+        and np.all(np.abs(np.diag(integ) - integ[0, 0]) <= tol)
+        and np.all(np.abs(cross - cross[0]) <= tol)
+    )
     return Structure(
         P=float(np.mean(K[:, 0])),
         D=float(np.mean(K[:, 1])),
