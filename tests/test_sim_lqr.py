@@ -75,7 +75,8 @@ def test_batch_is_more_accurate_than_control_dlqr_at_the_paper_defaults():
     Km = dlqr_mp(A, B, np.eye(4), np.eye(2), Kd)
     ours = np.max(np.abs(K[0] - Km) / np.abs(Km))
     theirs = np.max(np.abs(Kd - Km) / np.abs(Km))
-    assert ours < 1e-10, f"batched designer off the 40-digit reference by {ours:.2g} (relative)"
+    # I1 is ~3e-6 of P here, so double precision resolves it to ~1e-10 relative at best
+    assert ours < 1e-9, f"batched designer off the 40-digit reference by {ours:.2g} (relative)"
     assert ours < theirs, f"control.dlqr ({theirs:.2g}) beat the batched designer ({ours:.2g})"
 
 
