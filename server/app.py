@@ -21,6 +21,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.api import router
+from server.report import router as report_router
 from server.schemas import MAX_BATCH, MAX_POINTS, TOO_LARGE, validation_message
 from sim.checks import FootlabError
 from sim.linear_sim import MAX_STEPS
@@ -147,6 +148,7 @@ def create_app(cors_origins: list[str] | None = None) -> FastAPI:
     )
     app.state.unexpected_errors = 0
     app.include_router(router)
+    app.include_router(report_router)  # GET /api/reproduce, /reproduction/ (the latest report)
     app.add_middleware(BodyLimit)
     origins = cors_origins_from_env() if cors_origins is None else cors_origins
     if origins:  # closed by default: no CORS headers at all

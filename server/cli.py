@@ -84,6 +84,8 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument(
         "--progress", action="store_true", help="progress bar on stderr even when it is not a terminal"
     )
+    rep = sub.add_parser("reproduce", help="check the paper claim by claim; write figures and a report")
+    rep.add_argument("--out", default="reproduction", metavar="DIR", help="output directory (default: ./reproduction)")
     return p
 
 
@@ -162,6 +164,12 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "serve":
         _serve(args)
+        return 0
+    if args.command == "reproduce":
+        from server.report import reproduce  # matplotlib and MuJoCo load only for this command
+
+        out_dir = reproduce(args.out)
+        print(f"footlab reproduce: wrote {out_dir / 'report.html'} and the figures beside it")
         return 0
     try:
         out = _design(args)

@@ -113,7 +113,10 @@ def test_batch_jsonl_from_stdin_with_progress(client):
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)["results"]
     assert len(res) == 1200 and "(4, 4)" in res[600]["error"]
-    assert res[1199] == client.post("/api/design", json=items[1199]).json()
+    one = client.post("/api/design", json=items[1199]).json()
+    # a stack of 1 and a stack of 500 take different (equally checked) inverse paths
+    assert res[1199].keys() == one.keys() and res[1199]["stable"] == one["stable"]
+    np.testing.assert_allclose(res[1199]["K"], one["K"], rtol=1e-9, atol=1e-12)
     assert "500/1200" in r.stderr and "1200/1200" in r.stderr  # chunks of 500
 
 

@@ -20,7 +20,9 @@ with warnings.catch_warnings():
     from server.app import create_app
 
 app = create_app()
-schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+# GET /api/reproduce takes no input and computes the whole report once (~10 s): it has its
+# own tests in tests/test_reproduce.py.
+schema = schemathesis.openapi.from_asgi("/openapi.json", app).exclude(path="/api/reproduce")
 
 
 @schema.parametrize()
