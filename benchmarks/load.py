@@ -61,7 +61,9 @@ def server(url: str | None):
         proc.wait(timeout=10)
 
 
-async def client(http: httpx.AsyncClient, url: str, stop: float, lat: list, errors: list, k: int) -> None:
+async def client(
+    http: httpx.AsyncClient, url: str, stop: float, lat: list, app_ms: list, errors: list, k: int
+) -> None:
     i = k
     while time.monotonic() < stop:
         body = BODIES[i % len(BODIES)]
@@ -70,6 +72,7 @@ async def client(http: httpx.AsyncClient, url: str, stop: float, lat: list, erro
         try:
             r = await http.post(f"{url}/api/design", json=body)
             ok = r.status_code == 200
+            app_ms.append(float(r.headers.get("server-timing", "dur=nan").split("dur=")[1]))
         except httpx.HTTPError as e:
             ok, r = False, e
         lat.append(time.perf_counter() - t)
@@ -77,15 +80,18 @@ async def client(http: httpx.AsyncClient, url: str, stop: float, lat: list, erro
             errors.append(str(getattr(r, "status_code", r)))
 
 
-async def drive(url: str, clients: int, seconds: float) -> tuple[list, list, float]:
+async def drive(url: str, clients: int, seconds: float) -> tuple[list, list, list, float]:
     lat: list[float] = []
+    app_ms: list[float] = []
     errors: list[str] = []
     limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
     async with httpx.AsyncClient(limits=limits, timeout=10) as http:
         await http.post(f"{url}/api/design", json=BODIES[0])  # warm-up
         t0 = time.monotonic()
-        await asyncio.gather(*(client(http, url, t0 + seconds, lat, errors, k) for k in range(clients)))
-        return lat, errors, time.monotonic() - t0
+        await asyncio.gather(
+            *(client(http, url, t0 + seconds, lat, app_ms, errors, k) for k in range(clients))
+        )
+        return lat, app_ms, errors, time.monotonic() - t0
 
 
 def main() -> None:
@@ -97,12 +103,16 @@ def main() -> None:
     if a.url and not a.url.startswith(("http://127.", "http://localhost", "http://[::1]")):
         raise SystemExit("load is only ever sent to loopback addresses")
     with server(a.url) as url:
-        lat, errors, wall = asyncio.run(drive(url, a.clients, a.seconds))
+        lat, app_ms, errors, wall = asyncio.run(drive(url, a.clients, a.seconds))
     lat_ms = sorted(x * 1e3 for x in lat)
     p99 = lat_ms[min(len(lat_ms) - 1, int(0.99 * len(lat_ms)))]
     print(f"POST /api/design, {a.clients} concurrent clients, {wall:.1f} s on {url}")
     print(f"  requests   : {len(lat)}  ({len(lat) / wall:,.0f} req/s)")
     print(f"  latency    : p50 {statistics.median(lat_ms):.1f} ms, p99 {p99:.1f} ms  (goal p99 < 50 ms)")
+    app_ms.sort()
+    print(
+        f"  in the app : p50 {statistics.median(app_ms):.2f} ms, p99 {app_ms[int(0.99 * (len(app_ms) - 1))]:.2f} ms (Server-Timing)"
+    )
     print(f"  errors     : {len(errors)}" + (f"  e.g. {errors[:3]}" if errors else "") + "  (goal 0)")
 
 
