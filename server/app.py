@@ -6,6 +6,7 @@ viser server to the ``lifespan``); ``app`` is the one ``footlab serve`` runs.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 import time
@@ -21,6 +22,9 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server.api import router
+from server.lab import router as lab_router
+from server.lab import start_lab
+from server.proxy import router as proxy_router
 from server.report import router as report_router
 from server.schemas import MAX_BATCH, MAX_POINTS, TOO_LARGE, validation_message
 from sim.checks import FootlabError
@@ -126,7 +130,13 @@ class Assets(StaticFiles):
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     # Long-lived services (the viser lab, session threads) start here and stop after yield.
-    yield
+    app.state.lab = await asyncio.to_thread(start_lab, getattr(app.state, "lab_config", None))
+    try:
+        yield
+    finally:
+        lab, app.state.lab = app.state.lab, None
+        if lab is not None:
+            await asyncio.to_thread(lab.stop)
 
 
 def cors_origins_from_env() -> list[str]:
@@ -149,6 +159,8 @@ def create_app(cors_origins: list[str] | None = None) -> FastAPI:
     app.state.unexpected_errors = 0
     app.include_router(router)
     app.include_router(report_router)  # GET /api/reproduce, /reproduction/ (the latest report)
+    app.include_router(lab_router)  # GET /api/lab/sessions
+    app.include_router(proxy_router)  # /lab/: the viser lab, proxied (HTTP + WebSocket)
     app.add_middleware(BodyLimit)
     origins = cors_origins_from_env() if cors_origins is None else cors_origins
     if origins:  # closed by default: no CORS headers at all

@@ -53,6 +53,16 @@ def _port(text: str) -> int:
     return port
 
 
+def _sessions(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 1000:
+        raise argparse.ArgumentTypeError(f"expected a number of sessions from 1 to 1000; got {text!r}")
+    return n
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="footlab", description="Browser lab for 'Coordinating Feet in Bipedal Balance'."
@@ -64,6 +74,18 @@ def _parser() -> argparse.ArgumentParser:
         "--host", default="127.0.0.1", help="interface to bind (default: 127.0.0.1, this machine only)"
     )
     serve.add_argument("--port", type=_port, default=8000, help="HTTP port (default: 8000)")
+    serve.add_argument(
+        "--lab-port",
+        type=_port,
+        default=0,
+        help="loopback port of the lab's internal viser server, proxied at /lab/ (default: a free one)",
+    )
+    serve.add_argument(
+        "--max-sessions",
+        type=_sessions,
+        default=16,
+        help="live lab sessions at most; more visitors get a 'lab is full' message (default: 16)",
+    )
 
     d = sub.add_parser("design", help="design gains and print the JSON of POST /api/design")
     d.add_argument("--case", help=f"one of {', '.join(CASES)} (default: coupled)")
@@ -156,8 +178,12 @@ def _serve(args: argparse.Namespace) -> None:
     import uvicorn
 
     from server.app import app
+    from server.lab import LabConfig
 
-    uvicorn.run(app, host=args.host, port=args.port)
+    app.state.lab_config = LabConfig(port=args.lab_port, max_sessions=args.max_sessions)
+    # WebSocket pings every 2 s, 3 s to answer: a lab tab whose network vanished (no close
+    # frame) is dropped, and its session freed, within 5 s.
+    uvicorn.run(app, host=args.host, port=args.port, ws_ping_interval=2.0, ws_ping_timeout=3.0)
 
 
 def main(argv: list[str] | None = None) -> int:
