@@ -26,7 +26,7 @@ from server.lab import router as lab_router
 from server.lab import start_lab
 from server.proxy import router as proxy_router
 from server.report import router as report_router
-from server.schemas import MAX_BATCH, MAX_POINTS, TOO_LARGE, validation_message
+from server.schemas import MAX_BATCH, MAX_POINTS, MUJOCO_MAX_SECONDS, TOO_LARGE, validation_message
 from sim.checks import FootlabError
 from sim.linear_sim import MAX_STEPS
 
@@ -39,8 +39,9 @@ Gain design and simulation for *Coordinating Feet in Bipedal Balance*: a single-
 inverted pendulum on two ankles, each with its own torque integrator.
 
 Limits: request body {MAX_BODY // 1024} KiB (HTTP 413 beyond); `/api/design/batch` at most
-{MAX_BATCH} items (HTTP 413 beyond); `/api/simulate` at most {MAX_STEPS} time steps and
-`max_points` ≤ {MAX_POINTS} samples per series (default 1000).
+{MAX_BATCH} items (HTTP 413 beyond); `/api/simulate` at most {MAX_STEPS} time steps on the
+linear engine and {MUJOCO_MAX_SECONDS:g} s on the MuJoCo engine, and `max_points` ≤ {MAX_POINTS}
+samples per series (default 1000).
 
 Errors are JSON `{{"detail": "<message naming the problem>"}}`: 422 for invalid input or a
 design with no stabilising solution, 413 for size limits. Numbers that are not finite

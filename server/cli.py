@@ -107,7 +107,9 @@ def _parser() -> argparse.ArgumentParser:
         "--progress", action="store_true", help="progress bar on stderr even when it is not a terminal"
     )
     rep = sub.add_parser("reproduce", help="check the paper claim by claim; write figures and a report")
-    rep.add_argument("--out", default="reproduction", metavar="DIR", help="output directory (default: ./reproduction)")
+    rep.add_argument(
+        "--out", default="reproduction", metavar="DIR", help="output directory (default: ./reproduction)"
+    )
     return p
 
 

@@ -512,7 +512,10 @@ def test_cors_is_closed_by_default_and_opens_only_to_listed_origins(client, monk
     pre = {"Origin": "https://evil.example", "Access-Control-Request-Method": "POST"}
     r = client.options("/api/design", headers=pre)
     assert "access-control-allow-origin" not in r.headers
-    assert "access-control-allow-origin" not in client.get("/healthz", headers={"Origin": "https://evil.example"}).headers
+    assert (
+        "access-control-allow-origin"
+        not in client.get("/healthz", headers={"Origin": "https://evil.example"}).headers
+    )
     monkeypatch.setenv("FOOTLAB_CORS_ORIGINS", "https://class.example, https://demo.example")
     with TestClient(create_app()) as c:
         ok = c.options("/api/design", headers={**pre, "Origin": "https://demo.example"})

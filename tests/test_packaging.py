@@ -18,7 +18,7 @@ def readme_commands() -> list[str]:
 def test_readme_opens_with_exactly_two_commands():
     run, test = readme_commands()
     assert run.endswith("footlab serve") and "pip install ." in run
-    assert "pip install \".[test]\"" in test and "pytest" in test
+    assert 'pip install ".[test]"' in test and "pytest" in test
 
 
 def test_ci_runs_the_readme_test_command_verbatim():
@@ -35,7 +35,9 @@ def test_docker_image_installs_and_serves_like_the_readme():
     want = [w for w in shlex.split(install) if not w.startswith("-")]
     assert any([w for w in r if not w.startswith("-")] == want for r in runs), f"no RUN {install!r}"
     cmd = re.search(r"^CMD (\[.*\])$", docker, re.M)
-    assert cmd and json.loads(cmd.group(1))[:2] == shlex.split(serve), "CMD must be the README's serve command"
+    assert cmd and json.loads(cmd.group(1))[:2] == shlex.split(serve), (
+        "CMD must be the README's serve command"
+    )
     assert "--host" in cmd.group(1) and "0.0.0.0" in cmd.group(1)
     assert re.search(r"^USER (?!root)\w+", docker, re.M), "the image must not run as root"
     assert "HEALTHCHECK" in docker and "/healthz" in docker
