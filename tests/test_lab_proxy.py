@@ -4,10 +4,12 @@ codes passed through; and the real viser lab behind it (sessions, cap, cleanup).
 from __future__ import annotations
 
 import asyncio
+import gc
 import gzip
 import http
 import threading
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import httpx
@@ -316,8 +318,21 @@ def test_connect_disconnect_cycles_leak_no_sessions_views_or_threads():
         asyncio.run(cycles(4))  # warm up: viser's thread pool, uvicorn's workers
         assert wait_for(idle, 10)
         threads = threading.active_count()
-        asyncio.run(cycles(20))
-        assert wait_for(lambda: idle() and not lab.views, 10), (
-            f"leaked: {lab.registry.sids()} sessions, {len(lab.views)} views, building {lab._building}"
-        )
+        rss = [rss_mib()]
+        for _ in range(2):  # 100 cycles in two halves: memory may settle, it must not trend
+            asyncio.run(cycles(50))
+            assert wait_for(lambda: idle() and not lab.views, 10), (
+                f"leaked: {lab.registry.sids()} sessions, {len(lab.views)} views, building {lab._building}"
+            )
+            gc.collect()
+            rss.append(rss_mib())
         assert threading.active_count() <= threads + 1, "connect/disconnect cycles must not grow threads"
+        assert rss[2] - rss[1] < 16, f"memory grows with sessions opened and closed: RSS {rss} MiB"
+
+
+def rss_mib() -> float:
+    """This process's resident memory (the server runs in it), MiB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmRSS in /proc/self/status")
