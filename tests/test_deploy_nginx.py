@@ -23,6 +23,9 @@ NGINX = shutil.which("nginx") or next((p for p in ("/usr/sbin/nginx",) if Path(p
 pytestmark = pytest.mark.skipif(NGINX is None, reason="nginx is not installed (apt-get install nginx-light)")
 
 
+STACK_PORTS: list[int] = []  # the replicas' own ports, for asking each how many sessions it holds
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -44,6 +47,7 @@ def stack(tmp_path_factory):
     prefix = tmp_path_factory.mktemp("nginx")
     (prefix / "tmp").mkdir()
     ports = [free_port() for _ in range(3)]
+    STACK_PORTS[:] = ports[1:]
     logs = [prefix / f"replica{i}.log" for i in (1, 2)]
     sinks = [log.open("w") for log in logs]
     replicas = [
@@ -107,3 +111,52 @@ def test_limits_and_errors_pass_through_nginx(stack):
         f"{url}/api/design", content=b"x" * (2 << 20), headers={"content-type": "application/json"}
     )
     assert r.status_code == 413
+
+
+def test_lab_websockets_through_nginx_stick_to_one_replica_each(stack):
+    # The WebSocket upgrade (with viser's subprotocol) passes through nginx, and six clients'
+    # lab sessions are spread over both replicas by their addresses.
+    import asyncio
+
+    import viser
+    import websockets
+    from test_lab_proxy import camera_hello
+
+    url, _ = stack
+    replicas = list(STACK_PORTS)
+    proto = f"viser-v{viser.__version__}"
+
+    async def open_lab(k: int):
+        ws = await websockets.connect(
+            url.replace("http://", "ws://") + "/lab",
+            subprotocols=[proto],
+            max_size=None,
+            max_queue=None,
+            local_addr=(f"127.0.0.{k}", 0),
+        )
+        await ws.send(camera_hello())
+        await asyncio.wait_for(ws.recv(), 15)  # the scene starts to arrive: a session is live
+        return ws
+
+    async def scenario():
+        socks = [await open_lab(k) for k in range(2, 8)]
+        try:
+            counts = await asyncio.to_thread(_session_counts, replicas, len(socks))
+        finally:
+            for ws in socks:
+                await ws.close()
+        return counts
+
+    counts = asyncio.run(scenario())
+    assert sum(counts) == 6 and min(counts) >= 1, f"lab sessions per replica: {counts}"
+
+
+def _session_counts(ports: list[int], want: int, timeout: float = 10.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while True:
+        counts = [
+            httpx.get(f"http://127.0.0.1:{p}/api/lab/sessions", timeout=2).json()["count"] for p in ports
+        ]
+        if sum(counts) == want or time.monotonic() > deadline:
+            return counts
+        time.sleep(0.2)
