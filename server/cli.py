@@ -184,8 +184,18 @@ def _serve(args: argparse.Namespace) -> None:
 
     app.state.lab_config = LabConfig(port=args.lab_port, max_sessions=args.max_sessions)
     # WebSocket pings every 2 s, 3 s to answer: a lab tab whose network vanished (no close
-    # frame) is dropped, and its session freed, within 5 s.
-    uvicorn.run(app, host=args.host, port=args.port, ws_ping_interval=2.0, ws_ping_timeout=3.0)
+    # frame) is dropped, and its session freed, within 5 s. No permessage-deflate: viser
+    # zstd-compresses its messages' structure itself, the rest is float arrays, and
+    # deflating every lab frame (~2.5 MB/s with 20 sessions) cost a quarter of a core
+    # (benchmarks/sessions.py, 20 sessions: 0.98 -> 0.73 cores).
+    uvicorn.run(
+        app,
+        host=args.host,
+        port=args.port,
+        ws_ping_interval=2.0,
+        ws_ping_timeout=3.0,
+        ws_per_message_deflate=False,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -49,6 +49,13 @@ ROCKING, AIRBORNE = (230, 180, 0), (220, 30, 30)  # a foot on heel/toe, a foot i
 GRF_SCALE = 500.0  # N per metre of arrow (a foot's quiet-stance load, ~140 N, is 0.28 m)
 FOOT_OPACITY, LEG_OPACITY = 0.45, 0.6
 DEFAULT_MAGNIFICATION = 20.0
+# What moved less than this since it was last sent is not re-sent: a body's pose (m;
+# quaternion components, ~2x rad) and a CoP marker (m, drawn magnified). From the initial
+# camera (2.6 m away, 57° field of view) one pixel of a 720-pixel-high view is ~4 mm, so
+# these are 1/20 and 1/4 of a pixel: nothing visible is lost, and a session in slow motion
+# costs a fraction of the encoding and bandwidth.
+POSE_TOL = (2e-4, 1e-4)
+MARKER_TOL = 1e-3
 CASE_COLOURS = {"sum": "#d62728", "difference": "#9467bd", "independent": "#8c564b", "coupled": "#2ca02c"}
 CASE_HEX_ROBOT = "#7f7f7f"
 
@@ -172,7 +179,8 @@ class LabView:
         self.client, self.session = client, session
         self.magnification = DEFAULT_MAGNIFICATION
         self.show_markers = self.show_arrows = self.show_plots = True
-        self._sent: dict[str, np.ndarray] = {}  # last value sent per node property
+        self._sent: dict[str, list[float] | bool] = {}  # last value sent per node property
+        self._texts: dict[str, str] = {}  # last text sent per panel Markdown
         self._contact = dict.fromkeys(FEET, "flat")
         self._lesson = 0
         self._busy = threading.Lock()
@@ -543,53 +551,71 @@ class LabView:
         return f"t = {s.sim.t:7.2f} s · case **{s.case}** · {state}"
 
     # -- per frame (the session's worker thread) -------------------------------------------
-    def _changed(self, key: str, value: np.ndarray, tol: float) -> bool:
+    def _changed(self, key: str, value: list[float], tol: float) -> bool:
+        """Whether ``value`` (a list of floats) moved more than ``tol`` from what was last
+        sent under ``key``; if so it is remembered as sent. Plain floats: numpy on 3- and
+        4-vectors costs more than the comparison itself, every node, every frame."""
         old = self._sent.get(key)
-        if old is not None and old.shape == value.shape and np.max(np.abs(old - value)) <= tol:
-            return False
+        if old is not None and len(old) == len(value):
+            for a, b in zip(old, value):
+                if abs(a - b) > tol or a != a or b != b:
+                    break
+            else:
+                return False
         self._sent[key] = value
         return True
 
     def render(self, session: LabSession, plots: bool) -> None:
+        """Draw the session's current frame (and, when ``plots``, the panel and charts).
+
+        What changed is collected first and sent in one ``client.atomic()``; a frame with
+        nothing new (quiet stance) sends nothing and does not wake viser's event loop."""
         if self.closed:
             return
         f = session.frame()
-        with self.client.atomic():
-            for name, node in self.frames.items():
-                pos, quat = f.poses[name]
-                if name.endswith("_support"):  # parked below the floor unless a scenario raised it
-                    self._set_visible(node, f"{name}.v", pos[2] > -0.5)
-                    if pos[2] <= -0.5:
-                        continue
-                if self._changed(f"{name}.p", pos, 2e-5):
-                    node.position = pos
-                if self._changed(f"{name}.q", quat, 2e-6):
-                    node.wxyz = quat
-            mag = self.magnification
-            for foot in FEET:
-                ankle = f.poses[f"{foot}_foot"][0]
-                cop = f.cop[foot]
-                on = math.isfinite(cop) and self.show_markers
-                p = np.array([ankle[0] + mag * cop if on else 0.0, ankle[1], 0.006])
-                self._set_visible(self.cop_nodes[foot], f"cop_{foot}.v", on)
-                if on and self._changed(f"cop_{foot}.p", p, 1e-4):
-                    self.cop_nodes[foot].position = p
-                arrow_on = on and self.show_arrows
-                self._set_visible(self.arrows[foot], f"grf_{foot}.v", arrow_on)
-                if arrow_on:
-                    pts = np.array([[p, p + f.grf[foot] / GRF_SCALE]])
-                    if self._changed(f"grf_{foot}.pts", pts, 2e-3):
-                        self.arrows[foot].points = pts
-                self._show_contact(foot, f.contact[foot], ankle)
-            joint_on = math.isfinite(f.cop_joint) and self.show_markers
-            self._set_visible(self.joint_node, "joint.v", joint_on)
-            if joint_on:
-                mid = 0.5 * (f.poses["left_foot"][0] + f.poses["right_foot"][0])
-                p = np.array([mid[0] + mag * f.cop_joint, 0.0, 0.003])
-                if self._changed("joint.p", p, 1e-4):
-                    self.joint_node.position = p
-            if plots:
-                self._render_panel(session, f)
+        ops: list[tuple[object, str, object]] = []  # (handle, property, value) to assign
+        put = ops.append
+        for name, node in self.frames.items():
+            pos, quat = f.poses[name]
+            if name.endswith("_support"):  # parked below the floor unless a scenario raised it
+                up = bool(pos[2] > -0.5)
+                self._set_visible(node, f"{name}.v", up, put)
+                if not up:
+                    continue
+            if self._changed(f"{name}.p", pos.tolist(), POSE_TOL[0]):
+                put((node, "position", pos))
+            if self._changed(f"{name}.q", quat.tolist(), POSE_TOL[1]):
+                put((node, "wxyz", quat))
+        mag = self.magnification
+        for foot in FEET:
+            ankle = f.poses[f"{foot}_foot"][0]
+            cop = f.cop[foot]
+            on = math.isfinite(cop) and self.show_markers
+            x, y = float(ankle[0] + mag * cop) if on else 0.0, float(ankle[1])
+            self._set_visible(self.cop_nodes[foot], f"cop_{foot}.v", on, put)
+            if on and self._changed(f"cop_{foot}.p", [x, y, 0.006], MARKER_TOL):
+                put((self.cop_nodes[foot], "position", np.array([x, y, 0.006])))
+            arrow_on = on and self.show_arrows
+            self._set_visible(self.arrows[foot], f"grf_{foot}.v", arrow_on, put)
+            if arrow_on:
+                tip = (f.grf[foot] / GRF_SCALE).tolist()
+                end = [x + tip[0], y + tip[1], 0.006 + tip[2]]
+                if self._changed(f"grf_{foot}.pts", [x, y, 0.006, *end], 2e-3):
+                    put((self.arrows[foot], "points", np.array([[[x, y, 0.006], end]])))
+            self._show_contact(foot, f.contact[foot], ankle, put)
+        joint_on = math.isfinite(f.cop_joint) and self.show_markers
+        self._set_visible(self.joint_node, "joint.v", joint_on, put)
+        if joint_on:
+            mid = 0.5 * (f.poses["left_foot"][0][0] + f.poses["right_foot"][0][0])
+            x = float(mid + mag * f.cop_joint)
+            if self._changed("joint.p", [x, 0.0, 0.003], MARKER_TOL):
+                put((self.joint_node, "position", np.array([x, 0.0, 0.003])))
+        if plots:
+            self._render_panel(session, f, put)
+        if ops:
+            with self.client.atomic():
+                for handle, prop, value in ops:
+                    setattr(handle, prop, value)
         for text in f.notices:
             fell = text.startswith("The biped fell")
             self.client.add_notification(
@@ -597,41 +623,53 @@ class LabView:
             )
         self.renders += 1
 
-    def _set_visible(self, node, key: str, on: bool) -> None:
-        v = np.array([float(on)])
-        if self._changed(key, v, 0.0):
-            node.visible = on
+    def _set_visible(self, node, key: str, on: bool, put) -> None:
+        if self._sent.get(key) != on:
+            self._sent[key] = on
+            put((node, "visible", on))
 
-    def _show_contact(self, foot: str, state: str, ankle: np.ndarray) -> None:
+    def _show_contact(self, foot: str, state: str, ankle: np.ndarray, put) -> None:
         if state == self._contact[foot]:
-            if state != "flat" and self._changed(f"label_{foot}.p", ankle, 0.01):
-                self.contact_labels[foot].position = (ankle[0], ankle[1], 0.3)
+            if state != "flat" and self._changed(f"label_{foot}.p", ankle.tolist(), 0.01):
+                put((self.contact_labels[foot], "position", (ankle[0], ankle[1], 0.3)))
             return
         self._contact[foot] = state
         rgb = {"flat": self.foot_rgb[foot], "air": AIRBORNE}.get(state, ROCKING)
-        self.foot_geoms[foot].color = rgb
+        put((self.foot_geoms[foot], "color", rgb))
         label = self.contact_labels[foot]
-        label.visible = state != "flat"
+        put((label, "visible", state != "flat"))
         if state != "flat":
-            label.text = f"{foot}: {'in the air' if state == 'air' else 'on its ' + state}"
-            label.position = (ankle[0], ankle[1], 0.3)
+            put((label, "text", f"{foot}: {'in the air' if state == 'air' else 'on its ' + state}"))
+            put((label, "position", (ankle[0], ankle[1], 0.3)))
 
-    def _render_panel(self, session: LabSession, f) -> None:
-        self.status.content = self._status_text()
+    def _text(self, handle, key: str, text: str, put) -> None:
+        """Send a Markdown/HTML text only when it differs from what this view last sent."""
+        if self._texts.get(key) != text:
+            self._texts[key] = text
+            put((handle, "content", text))
+
+    def _render_panel(self, session: LabSession, f, put) -> None:
+        self._text(self.status, "status", self._status_text(), put)
         mm = lambda v: "–" if not math.isfinite(v) else f"{v * 1e3:+.2f} mm"  # noqa: E731
-        self.readout.content = (
+        self._text(
+            self.readout,
+            "readout",
             f'<span style="color:{HEX["left"]}">■ left CoP {mm(f.cop["left"])}</span> ({f.contact["left"]}) · '
             f'<span style="color:{HEX["right"]}">■ right CoP {mm(f.cop["right"])}</span> ({f.contact["right"]})<br>'
             f"joint CoP {mm(f.cop_joint)} · θ = {f.theta * 1e3:+.3f} mrad · "
             f"τ = {f.tau[0]:+.2f} / {f.tau[1]:+.2f} N m<br>"
-            f"<small>markers: CoP offsets ×{self.magnification:g}; arrows 1 m per {GRF_SCALE:g} N</small>"
+            f"<small>markers: CoP offsets ×{self.magnification:g}; arrows 1 m per {GRF_SCALE:g} N</small>",
+            put,
         )
         ev = list(session.events)[-5:]
-        self.event_log.content = (
+        self._text(
+            self.event_log,
+            "events",
             "Events: "
             + "; ".join(f"{e['t']:.2f} s {e['kind']}{' ' + e['foot'] if e['foot'] else ''}" for e in ev)
             if ev
-            else ""
+            else "",
+            put,
         )
         if not self.show_plots:
             return
@@ -639,9 +677,9 @@ class LabView:
         t = p["t"]
         if len(t) < 2:
             return
-        self.plot_cop.data = (t, p["cop_left"] * 1e3, p["cop_right"] * 1e3, p["cop_joint"] * 1e3)
-        self.plot_tau.data = (t, p["tau_left"], p["tau_right"])
-        self.plot_theta.data = (t, p["theta"] * 1e3)
+        put((self.plot_cop, "data", (t, p["cop_left"] * 1e3, p["cop_right"] * 1e3, p["cop_joint"] * 1e3)))
+        put((self.plot_tau, "data", (t, p["tau_left"], p["tau_right"])))
+        put((self.plot_theta, "data", (t, p["theta"] * 1e3)))
 
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -506,6 +506,7 @@ class Ticker:
         self.owed = 0.0  # sim seconds due but not yet stepped
         self.last: float | None = None
         self.ticks = 0
+        self.phase = 0  # which tick of plot_every this session's plots go in (set by the Scheduler)
         self._stats: deque[tuple[float, float, float]] = deque()  # (wall, sim time, scale wanted)
         self._frames: deque[float] = deque()
 
@@ -520,7 +521,7 @@ class Ticker:
             else:
                 self.owed = 0.0
             if self.render is not None:
-                self.render(s, self.ticks % plot_every == 0)
+                self.render(s, (self.ticks + self.phase) % plot_every == 0)
             self._frames.append(now)
         except Exception:  # one session's bug must not stop it for good, nor touch the others
             s.errors += 1
@@ -556,7 +557,9 @@ class Ticker:
 class Scheduler(threading.Thread):
     """A worker thread that runs many sessions: each tick (``scene_hz``) every session
     steps its physics up to real time (times its time scale) and renders; plots every
-    ``plot_every``-th tick.
+    ``plot_every``-th tick, the sessions spread over those ticks (``Ticker.phase``) so their
+    plot updates do not all land in the same one. Ticks keep to a fixed beat (absolute
+    deadlines): the scene rate is ``scene_hz`` whenever a tick fits in its period.
 
     Why not one thread per session: each MuJoCo step releases and retakes the GIL, and with
     20 threads contending those hand-offs dominate (measured: 20 sessions reached 0.72 of
@@ -577,6 +580,10 @@ class Scheduler(threading.Thread):
 
     def add(self, ticker: Ticker) -> None:
         with self._lock:
+            used = [0] * self.plot_every
+            for t in self._tickers:
+                used[t.phase % self.plot_every] += 1
+            ticker.phase = used.index(min(used))
             self._tickers.append(ticker)
 
     def remove(self, ticker: Ticker, timeout: float = 2.0) -> None:
@@ -594,8 +601,8 @@ class Scheduler(threading.Thread):
             self.join(timeout)
 
     def run(self) -> None:
+        deadline = time.perf_counter()
         while not self.stop_event.is_set():
-            start = time.perf_counter()
             with self._lock:
                 tickers = list(self._tickers)
             for t in tickers:
@@ -607,7 +614,11 @@ class Scheduler(threading.Thread):
                         t.tick(time.perf_counter(), self.plot_every)
                 finally:
                     t.idle.set()
-            self.stop_event.wait(max(0.0, self.period - (time.perf_counter() - start)))
+            deadline += self.period
+            now = time.perf_counter()
+            if deadline < now - self.period:  # more than a tick behind: drop it, no burst to catch up
+                deadline = now
+            self.stop_event.wait(max(0.0, deadline - now))
 
 
 class SessionRegistry:

@@ -182,6 +182,9 @@ class BipedSim:
         self._i_comz = adr["body_com"] + 2
         self._i_contact = [adr[f"{s}_contact"] for s in FEET]
         self._i_ankle = [adr[f"{s}_ankle_pos"] for s in FEET]
+        self._c_found = np.array(self._i_contact)  # column indices for _contact_states
+        self._c_copx = self._c_found + 7
+        self._c_ankle = np.array(self._i_ankle)
         self._geom = {
             n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
             for n in ("left_foot", "right_foot", "left_support", "right_support")
@@ -384,6 +387,8 @@ class BipedSim:
         reset_steps = max(1, int(round(self.reset_delay / ts)))
         push_until, ramping = self._push_until, self._ramp is not None
         atan2 = math.atan2
+        extra: list[tuple[float, float, float]] = []  # (aL, aR, fallen) per step, into rec below
+        keep = extra.append
         for i in range(n):
             s = base + i
             if s == push_until:
@@ -408,7 +413,7 @@ class BipedSim:
             step2(m, d)
             rec[i, :ns] = sd
             if fallen_at < 0:
-                rec[i, ns:] = (aL, aR, 0.0)
+                keep((aL, aR, 0.0))
                 tL, tR = item(itL), item(itR)
                 if noise is not None:
                     tL += noise[i, 2]
@@ -417,7 +422,12 @@ class BipedSim:
                 aR += ts * tR
                 # MuJoCo resets mjData (time 0) when its state blows up; we keep time running.
                 blown = d.time < s * ts
-                if blown or sd[izz] < cos_fall or sd[icom] < low_z or not (aL - aL == 0.0 and aR - aR == 0.0):
+                if (
+                    blown
+                    or item(izz) < cos_fall
+                    or item(icom) < low_z
+                    or not (aL - aL == 0.0 and aR - aR == 0.0)
+                ):
                     fallen_at = s
                     ctrl[0] = ctrl[1] = 0.0  # fallen: the motors go limp
                     self.fall_reason = (
@@ -429,13 +439,14 @@ class BipedSim:
                     if blown:
                         fallen_at = s - reset_steps  # the state is gone already: reset now
             else:
-                rec[i, ns:] = (aL, aR, 1.0)
+                keep((aL, aR, 1.0))
                 if self.auto_reset and s - fallen_at >= reset_steps:
                     self._steps = s + 1
                     self.reset()
                     aL = aR = 0.0
                     fallen_at = -1
                     push_until = -1
+        rec[:, ns:] = extra
         self._a = [aL, aR]
         self._fallen_at = fallen_at
         self._steps = base + n
@@ -501,8 +512,42 @@ class BipedSim:
         )
         return out
 
+    def _contact_states(self, rec: np.ndarray) -> np.ndarray:
+        """``decode(rec)["state"]`` alone, [T, 2] codes of CONTACT_STATES: the same rule,
+        computed from the contact counts and CoP x only (each step calls this; a full
+        decode is about a fifth of a live session's tick)."""
+        found = rec[:, self._c_found]
+        cop = rec[:, self._c_copx] - rec[:, self._c_ankle]  # where found == 0 the state is air anyway
+        edge = self.params.foot_length / 4
+        return np.where(
+            found == 0, 3, np.where((found >= 3) | (np.abs(cop) < edge), 0, np.where(cop > 0, 2, 1))
+        )
+
     def _contact_events(self, rec: np.ndarray, base: int) -> None:
-        st = self.decode(rec)["state"]
+        st = self._contact_states(rec)
+        n = len(st)
+        if n > 1 and not (st[1:] != st[:-1]).any():  # one state per foot all along: the usual tick
+            s0 = st[0].tolist()
+            fallen = None
+            for j, name in enumerate(FEET):
+                v = s0[j]
+                cand, held = self._state_run[j]
+                held = held + n if v == cand else n
+                cand = v
+                if held >= DWELL_STEPS and cand != self._stable[j]:
+                    self._stable[j] = cand
+                    first = base + n - held
+                    k = min(max(first - base, 0), n - 1)
+                    if fallen is None:
+                        fallen = rec[:, self._ns + 2] > 0.5
+                    if cand in _ENTER_EVENT and not fallen[k]:
+                        self.events.append(
+                            {"t": float(first * self.ts), "kind": _ENTER_EVENT[cand], "foot": name}
+                        )
+                self._state_run[j] = [cand, held]
+            if self.events:
+                self.events.sort(key=lambda e: e["t"])
+            return
         fallen = rec[:, self._ns + 2] > 0.5
         for j, name in enumerate(FEET):
             cand, held = self._state_run[j]
@@ -549,30 +594,53 @@ class BipedSim:
             row = np.r_[self.data.sensordata, self._a, 0.0]
         else:
             row = self._last
-        dec = self.decode(row[None, :])
-        feet = {}
-        for j, name in enumerate(FEET):
-            g = dec["grf"][0, j]
+        # One row: decode()'s rules on Python floats (numpy on 1-row arrays costs ~10x more).
+        r = row.tolist()
+        edge = self.params.foot_length / 4
+        feet, loads, cops = {}, [], []
+        for name, c, a in zip(FEET, self._i_contact, self._i_ankle, strict=True):
+            n = r[c]
+            grf = (-r[c + 1], -r[c + 2], -r[c + 3])  # the sensor gives the foot's force on the floor
+            load = grf[2] if n > 0 else 0.0
+            cop = r[c + 7] - r[a] if n > 0 else math.nan
+            state = 3 if n == 0 else 0 if (n >= 3 or abs(cop) < edge) else 2 if cop > 0 else 1
             feet[name] = FootSensors(
-                contact=CONTACT_STATES[int(dec["state"][0, j])],
-                contacts=int(dec["found"][0, j]),
-                grf=(float(g[0]), float(g[1]), float(g[2])),
-                load=float(dec["load"][0, j]),
-                cop=float(dec["cop"][0, j]),
-                cop_world=tuple(float(v) for v in dec["cop_world"][0, j]),
+                contact=CONTACT_STATES[state],
+                contacts=int(n),
+                grf=grf,
+                load=load,
+                cop=cop,
+                cop_world=(r[c + 7], r[c + 8], r[c + 9]),
             )
+            loads.append(load)
+            cops.append(cop)
+        total = loads[0] + loads[1]
+        if total > 0:
+            m0, m1 = (_finite(cp) * ld for cp, ld in zip(cops, loads, strict=True))  # nan_to_num
+            joint = ((0.0 if m0 != m0 else m0) + (0.0 if m1 != m1 else m1)) / total  # nansum
+        else:
+            joint = math.nan
         tau = tuple(float(v) for v in self.data.actuator_force[:2])
         return Sensors(
             t=self.t,
-            theta=float(dec["theta"][0]),
-            theta_dot=float(dec["theta_dot"][0]),
+            theta=float(np.arctan2(r[self._i_zx], r[self._i_zz])),
+            theta_dot=r[self._i_wy],
             tau=tau,  # type: ignore[arg-type]
             integrators=(self._a[0], self._a[1]),
             feet=feet,
-            cop_joint=float(dec["cop_joint"][0]),
-            com_height=float(dec["com_height"][0]),
+            cop_joint=joint,
+            com_height=r[self._i_comz],
             fallen=self._fallen_at >= 0,
         )
+
+
+def _finite(x: float) -> float:
+    """np.nan_to_num for one float: nan -> 0, ±inf -> ±the largest float."""
+    if x != x:
+        return 0.0
+    if x in (math.inf, -math.inf):
+        return math.copysign(np.finfo(float).max, x)
+    return x
 
 
 def run(

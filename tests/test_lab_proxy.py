@@ -317,16 +317,18 @@ def test_connect_disconnect_cycles_leak_no_sessions_views_or_threads():
 
         asyncio.run(cycles(4))  # warm up: viser's thread pool, uvicorn's workers
         assert wait_for(idle, 10)
-        threads = threading.active_count()
-        rss = [rss_mib()]
-        for _ in range(2):  # 100 cycles in two halves: memory may settle, it must not trend
+        rss, threads = [rss_mib()], [threading.active_count()]
+        for _ in range(2):  # 100 cycles in two halves: pools and memory may settle, not trend
             asyncio.run(cycles(50))
             assert wait_for(lambda: idle() and not lab.views, 10), (
                 f"leaked: {lab.registry.sids()} sessions, {len(lab.views)} views, building {lab._building}"
             )
             gc.collect()
             rss.append(rss_mib())
-        assert threading.active_count() <= threads + 1, "connect/disconnect cycles must not grow threads"
+            threads.append(threading.active_count())
+        # Thread pools (viser's, uvicorn's) may grow to their size in the first half; a leak
+        # would add a thread per session (50 here), not the odd pool worker.
+        assert wait_for(lambda: threading.active_count() <= threads[1] + 2, 5), f"threads grow: {threads}"
         assert rss[2] - rss[1] < 16, f"memory grows with sessions opened and closed: RSS {rss} MiB"
 
 

@@ -277,7 +277,9 @@ def test_sessions_run_in_real_time_and_report_rates():
         assert info["count"] == 1 and info["cap"] == 2 and row["case"] == "coupled"
         assert row["real_time_factor"] == pytest.approx(1.0, abs=0.1)
         assert row["scene_rate"] >= 30, "the lab's target: scene updates at 30 Hz or more"
-        assert s.sim.t > 1.0
+        # Rates appear after more than 1 s of ticks on a fixed 31.25 ms beat: 32 ticks, 1.000 s
+        # of sim time (the stepping floors to whole 1 ms steps, so it may not be more).
+        assert s.sim.t >= 1.0
     finally:
         reg.close_all()
 
