@@ -41,3 +41,31 @@ def test_docker_image_installs_and_serves_like_the_readme():
     assert "--host" in cmd.group(1) and "0.0.0.0" in cmd.group(1)
     assert re.search(r"^USER (?!root)\w+", docker, re.M), "the image must not run as root"
     assert "HEALTHCHECK" in docker and "/healthz" in docker
+
+
+def test_every_module_the_code_imports_is_a_runtime_dependency():
+    # `pip install .` (the README's first command) must bring everything sim/ and server/
+    # import; the test extras must not hide a missing runtime dependency.
+    import ast
+    import sys
+    import tomllib
+    from importlib.metadata import packages_distributions
+
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    declared = {re.split(r"[<>=!~\[ ;]", d, maxsplit=1)[0].lower().replace("_", "-") for d in deps}
+    owners = packages_distributions()
+    missing = set()
+    for path in [*(ROOT / "sim").glob("*.py"), *(ROOT / "server").glob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            for name in names:
+                top = name.split(".")[0]
+                if top in sys.stdlib_module_names or top in ("sim", "server", "static", "__future__"):
+                    continue
+                dists = {d.lower().replace("_", "-") for d in owners.get(top, [top])}
+                # numpy/scipy etc. by name; starlette/pydantic/anyio come with fastapi
+                if not dists & declared and not dists & {"starlette", "pydantic", "pydantic-core", "anyio"}:
+                    missing.add(f"{top} ({path.relative_to(ROOT)})")
+    assert not missing, f"imported but not in [project] dependencies: {sorted(missing)}"
