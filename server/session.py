@@ -137,6 +137,13 @@ def _check_case(case: str) -> str:
     return case
 
 
+def _as_float(what: str, value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise FootlabError(f"{what} must be a number; got {value!r}") from None
+
+
 def _check_weights(name: str, values, n: int) -> tuple[float, ...]:
     try:
         v = [float(x) for x in values]
@@ -266,10 +273,7 @@ class LabSession:
         with self.lock:
             vals = []
             for name, v in (("left", left), ("right", right)):
-                try:
-                    v = float(v)
-                except (TypeError, ValueError):
-                    raise FootlabError(f"{name} offset must be a number; got {v!r}") from None
+                v = _as_float(f"{name} offset", v)
                 if not (math.isfinite(v) and abs(v) <= OFFSET_LIMIT):
                     raise FootlabError(f"{name} offset must be within ±{OFFSET_LIMIT:g} N m; got {v}")
                 vals.append(v)
@@ -279,10 +283,7 @@ class LabSession:
     def push(self, force: float, duration: float = PUSH_DURATION) -> None:
         """A horizontal push at the body's CoM height: ``force`` N, + forward."""
         with self.lock:
-            try:
-                force = float(force)
-            except (TypeError, ValueError):
-                raise FootlabError(f"push force must be a number; got {force!r}") from None
+            force = _as_float("push force", force)
             if not (math.isfinite(force) and abs(force) <= PUSH_LIMIT):
                 raise FootlabError(f"push force must be within ±{PUSH_LIMIT:g} N; got {force}")
             self.sim.push(force, duration)
@@ -316,10 +317,7 @@ class LabSession:
 
     def set_time_scale(self, scale: float) -> None:
         with self.lock:
-            try:
-                scale = float(scale)
-            except (TypeError, ValueError):
-                raise FootlabError(f"time scale must be a number; got {scale!r}") from None
+            scale = _as_float("time scale", scale)
             lo, hi = TIME_SCALES
             if not (math.isfinite(scale) and lo <= scale <= hi):
                 raise FootlabError(f"time scale must be from {lo:g} to {hi:g}; got {scale}")
