@@ -40,7 +40,7 @@ from sim.biped import FEET, BipedParams
 from sim.checks import DesignError, FootlabError, check_matrix
 from sim.design import Design, design, from_gains, weight_shapes
 from sim.linear_sim import DEFAULT_OFFSETS, simulate
-from sim.mujoco_sim import SCENARIOS, BipedSim, Scenario
+from sim.mujoco_sim import CONTACT_STATES, SCENARIOS, BipedSim, Scenario
 
 log = logging.getLogger("footlab.lab")
 
@@ -462,10 +462,9 @@ class LabSession:
             a = self.history.view()
             settings = self.settings()
             events = list(self.events)
-        states = ("flat", "heel", "toe", "air")
         cols = {name: a[:, i] for i, name in enumerate(SERIES)}
         contact = {
-            f"contact_{f}": [states[int(v)] if v == v else "" for v in a[:, len(SERIES) + j]]
+            f"contact_{f}": [CONTACT_STATES[int(v)] if v == v else "" for v in a[:, len(SERIES) + j]]
             for j, f in enumerate(FEET)
         }
         stamp = f"footlab-{settings['case']}-t{settings['sim_time']:.0f}s"
