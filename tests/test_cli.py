@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -14,6 +13,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from live_server import free_port
 
 from server.app import create_app
 from server.cli import main
@@ -150,14 +150,8 @@ def test_bad_jsonl_line_names_the_line(tmp_path, capsys):
     assert code == 2 and "line 2" in err
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_serve_answers_healthz():
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen(
         [*FOOTLAB, "serve", "--host", "127.0.0.1", "--port", str(port)],
         stdout=subprocess.DEVNULL,
