@@ -4,8 +4,12 @@ time of one POST /api/simulate (linear, 10 s at 1 kHz) inside the server.
     python benchmarks/design.py [--n 10000] [--repeats 5]
 
 Both designers solve the same N random coupled-case designs (parameters around Table I,
-diagonal Q and R over four decades). Figures are medians over repeats; the ratio is
-taken between medians measured in this same run, so a busy machine slows both.
+diagonal Q and R over four decades). The runs are interleaved: each repeat times the
+batched designer on all N designs, then the loop on the next N/repeats of them, so a
+busy spell on a shared machine slows both; figures are medians over repeats, and the
+ratio is the median of the per-repeat ratios. The
+batched designer is timed on one thread and with its default (one thread per core:
+numpy's batched products release the GIL); the control.dlqr loop runs on one core.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import control
 import numpy as np
 
 from sim.design import design_arrays
+from sim.lqr import cores
 from sim.model import integrator_plant
 
 
@@ -32,21 +37,22 @@ def random_designs(n: int, seed: int = 0):
     return ml, inertia, g, ts, Q, R
 
 
-def bench_batched(args) -> float:
+def bench_batched(args, threads: int | None = None) -> float:
     t = time.perf_counter()
-    K, _, errors = design_arrays("coupled", *args)
+    K, _, errors = design_arrays("coupled", *args, threads=threads)
     dt = time.perf_counter() - t
     assert not any(errors), "benchmark designs must all be solvable"
     return dt
 
 
-def bench_loop(args) -> float:
+def bench_loop(args, items) -> float:
+    """Seconds per design of a Python loop over control.dlqr on ``items``."""
     ml, inertia, g, ts, Q, R = args
     A, B = integrator_plant(ml, inertia, g, ts, np.eye(2))  # plant building not timed
     t = time.perf_counter()
-    for i in range(len(ml)):
+    for i in items:
         control.dlqr(A[i], B[i], Q[i], R[i], method="scipy")
-    return time.perf_counter() - t
+    return (time.perf_counter() - t) / len(items)
 
 
 def bench_simulate(repeats: int) -> list[float]:
@@ -73,20 +79,32 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=10_000, help="designs per run")
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--loop-repeats", type=int, default=1, help="repeats of the (slow) dlqr loop")
+    ap.add_argument(
+        "--loop-repeats", type=int, default=1, help="passes of the (slow) dlqr loop over the N designs"
+    )
     a = ap.parse_args()
     args = random_designs(a.n)
     bench_batched(args)  # warm-up
-    batched = statistics.median(bench_batched(args) for _ in range(a.repeats))
-    loop = statistics.median(bench_loop(args) for _ in range(a.loop_repeats))
-    print(f"designs: N = {a.n} random coupled designs")
+    threads = sorted({1, cores()})
+    batched = {t: [] for t in threads}  # seconds per design
+    loop = []
+    slices = np.array_split(np.tile(np.arange(a.n), a.loop_repeats), a.repeats)
+    for items in slices:
+        for t in threads:
+            batched[t].append(bench_batched(args, t) / a.n)
+        loop.append(bench_loop(args, items))
+    print(f"designs: N = {a.n} random coupled designs, {cores()} cores, {a.repeats} interleaved repeats")
+    for t, dt in batched.items():
+        label = f"batched, {t} thread{'s' if t > 1 else ''}"
+        print(
+            f"  {label:19s}: {1 / statistics.median(dt):10,.0f} designs/s  ({statistics.median(dt) * a.n * 1e3:7.1f} ms per N)"
+        )
     print(
-        f"  batched designer : {a.n / batched:12,.0f} designs/s  ({batched * 1e3:8.1f} ms, median of {a.repeats})"
+        f"  control.dlqr loop  : {1 / statistics.median(loop):10,.0f} designs/s  ({sum(map(len, slices))} designs)"
     )
-    print(
-        f"  control.dlqr loop: {a.n / loop:12,.0f} designs/s  ({loop * 1e3:8.1f} ms, median of {a.loop_repeats})"
-    )
-    print(f"  ratio            : {loop / batched:12.1f}x  (goal >= 100x)")
+    for t, dt in batched.items():
+        ratio = statistics.median(lp / b for lp, b in zip(loop, dt))
+        print(f"  ratio, {t} thread{'s' if t > 1 else ' '}    : {ratio:10.1f}x  (goal >= 100x)")
     sim = bench_simulate(a.repeats * 4)
     print(
         f"POST /api/simulate (linear, 10 s at 1 kHz): median {statistics.median(sim):.1f} ms in the server "

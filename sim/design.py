@@ -58,6 +58,12 @@ class Native:
     mass_scale: float = 1.0  # design on ml·s, I·s (case 3: 1/N)
 
 
+# The closed-loop poles of these designs lie within ~0.05-50 rad/s; shifting the doubling
+# by about their geometric middle maps them well inside the unit disc (sim/lqr.py) and
+# halves its iterations on the benchmark's random designs (10 at most instead of 22).
+SHIFT_RATE = 1.0  # rad/s
+
+
 def native(case: str, feet: int = 2) -> Native:
     """The native design problem of ``case`` for ``feet`` ankles."""
     if case not in CASES:
@@ -121,12 +127,13 @@ def to_common(case: str, K_native: np.ndarray, feet: int = 2) -> np.ndarray:
     return nat.share @ K_native @ nat.T
 
 
-def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2):
+def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2, threads: int | None = None):
     """Vectorised design of one case over N parameter sets and weights.
 
     Parameters are arrays [N] (or scalars, broadcast); Q [N, n, n] or [n, n]; R [N, m, m] or
     [m, m]; shapes as ``weight_shapes``. Inputs are assumed checked (``design_batch`` checks
-    them). Returns (K_common [N, feet, feet+2], K_native [N, m, n], errors [N]).
+    them). ``threads`` as in ``dlqr_batch``. Returns (K_common [N, feet, feet+2], K_native
+    [N, m, n], errors [N]).
     """
     nat = native(case, feet)
     ml, inertia, g, ts = np.broadcast_arrays(
@@ -140,7 +147,7 @@ def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2):
     A, B = integrator_plant(ml * nat.mass_scale, inertia * nat.mass_scale, g, ts, nat.mix)
     Q = np.broadcast_to(np.eye(n) if Q is None else np.asarray(Q, float), (N, n, n))
     R = np.broadcast_to(np.eye(m) if R is None else np.asarray(R, float), (N, m, m))
-    sol = dlqr_batch(A, B, Q, R, nat.states)
+    sol = dlqr_batch(A, B, Q, R, nat.states, threads, shift=1.0 - SHIFT_RATE * ts)
     return to_common(case, sol.K, feet), sol.K, sol.errors
 
 

@@ -3,15 +3,31 @@
 The Riccati equation P = A'PA - A'PB (R + B'PB)^-1 B'PA + Q is solved by the structured
 doubling algorithm (SDA; Chu, Fan & Lin 2005), which needs only matrix products and one
 small linear solve per iteration, so a stack of N problems is one set of numpy calls, not
-N calls of ``control.dlqr``. It converges quadratically: ~16 iterations for the slowest
-integrator poles at ts = 1 ms (|z| ≈ 0.999). Its answers are checked (Riccati residual,
-closed-loop stability); a problem it cannot solve is diagnosed with the PBH test and
-reported with a message, never returned as garbage.
+N calls of ``control.dlqr``. Three steps per stack:
+
+1. A Möbius shift z -> (z - α)/(1 - αz) of the symplectic pencil. It maps the unit disc
+   onto itself, so the stabilising solution is the same, but it moves the eigenvalues:
+   a finely sampled plant has its closed-loop poles at z ≈ 1 - s·ts, which the plain
+   doubling needs 16-22 iterations to square away at ts = 1 ms; with α = 1 - c·ts they
+   land at ≈ (c - s)/(c + s), well inside the disc, and it needs 5-10. (It is the
+   discrete form of the Cayley transform that SDA uses for continuous-time equations.)
+2. The doubling on the shifted pencil, to ~1e-6.
+3. One Newton-Kleinman (Hewer) step, whose Stein equation is solved by the same shifted
+   doubling (Smith's method). Newton converges quadratically and works on the residual of
+   the original equation, so this restores what the shift and the cofactor inverses lose:
+   the answer is more accurate than the plain doubling run to convergence.
+
+Its answers are checked (Riccati residual, closed-loop stability); an item that fails is
+solved again without the shift using pivoted LU, then by scipy's QZ solver; a problem
+nothing can solve is diagnosed with the PBH test and reported with a message, never
+returned as garbage.
 """
 
 from __future__ import annotations
 
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +36,13 @@ from sim.checks import DesignError
 
 _MAX_ITER = 64  # 2^64 Riccati steps: far beyond any stable pole we can represent
 _RESIDUAL_TOL = 1e-9  # relative Riccati residual accepted
+_THREAD_MIN = 2048  # items per thread below which splitting costs more than it saves
+_pools: dict[int, ThreadPoolExecutor] = {}
+
+
+def cores() -> int:
+    """Cores this process may run on (the default thread count of ``dlqr_batch``)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 @dataclass(frozen=True)
@@ -92,7 +115,7 @@ def inv_small(W: np.ndarray) -> np.ndarray:
             a20 * s3 - a21 * s1 + a22 * s0,
         )
         out *= r
-    return np.moveaxis(out, -1, 0)
+    return np.ascontiguousarray(np.moveaxis(out, -1, 0))  # strided operands slow matmul ~20%
 
 
 def inv_lapack(W: np.ndarray) -> np.ndarray:
@@ -109,72 +132,147 @@ def inv_lapack(W: np.ndarray) -> np.ndarray:
         return out
 
 
-def _sda(A, B, Q, R, inv) -> tuple[np.ndarray, np.ndarray]:
-    """Stabilising Riccati solutions [N, n, n] and a converged mask [N]."""
-    N, n, _ = A.shape
-    G = B @ inv(R) @ _t(B)
-    H = Q.copy()
-    Ak = A.copy()
+def _shifted(A, G, Q, alpha, inv) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, G, H) of the pencil shifted by α, in the standard form the doubling starts from.
+
+    The pencil L - zM with L = [[A, 0], [-Q, I]], M = [[I, G], [0, A']] becomes
+    (L - αM) - ẑ(M - αL); left-multiplying it by N^-1, N = [[I - αA, -αG], [αQ, I - αA']],
+    restores the form, and the new blocks are N^-1 [[A - αI, G], [-Q, A' - αI]]. The 8x8
+    solve is done by 4x4 blocks (Schur complement) so it stays vectorised."""
+    n = A.shape[-1]
+    eye = np.eye(n)
+    a = alpha[:, None, None]
+    N11 = eye - a * A
+    Y = inv(N11)
+    Z1, Z2 = Y @ (A - a * eye), Y @ G
+    Sinv = inv(_t(N11) + (a * a) * (Q @ Z2))
+    X1 = Sinv @ (-Q - a * (Q @ Z1))
+    X2 = Sinv @ ((_t(A) - a * eye) - a * (Q @ Z2))
+    aZ2 = a * Z2
+    Gs = Z2 + aZ2 @ X2
+    return Z1 + aZ2 @ X1, (Gs + _t(Gs)) / 2, -(X1 + _t(X1)) / 2
+
+
+def _doubling(Ak, G, H, inv, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """SDA from (A, G, H): Riccati solutions [N, n, n] and a converged mask [N]."""
+    N, n, _ = Ak.shape
+    G, H = G.copy(), H.copy()
     eye = np.eye(n)
     P = np.full_like(H, np.nan)
     done = np.zeros(N, bool)
     live = np.arange(N)  # items still iterating; converged ones are compacted away
-    with np.errstate(all="ignore"):
-        for _ in range(_MAX_ITER):
-            W = G @ H
-            W += eye
-            Winv = inv(W)
-            if inv is inv_small:  # one Newton-Schulz step restores what cofactors lose
-                E = W @ Winv
-                np.subtract(eye, E, out=E)
-                Winv += Winv @ E
-            V1 = Winv @ Ak
-            H += _t(Ak) @ (H @ V1)
-            G += (Ak @ (Winv @ G)) @ _t(Ak)
-            Ak = Ak @ V1
-            # Ak = (A - BK)^(2^k) -> 0 iff the limit is stabilising; once |Ak| < 1e-8 the
-            # next update of H is ~|Ak|^2 |H|, below rounding.
-            flat = Ak.reshape(len(live), -1)
-            ak = np.einsum("ij,ij->i", flat, flat)
-            fin = ak <= 1e-16
-            stop = fin | ~np.isfinite(ak)
-            if stop.any():
-                P[live[fin]] = H[fin]
-                done[live[fin]] = True
-                keep = ~stop
-                live, H, G, Ak = live[keep], H[keep], G[keep], Ak[keep]
-                if not live.size:
-                    break
+    for _ in range(_MAX_ITER):
+        W = G @ H
+        W += eye
+        Winv = inv(W)
+        AkT = np.ascontiguousarray(_t(Ak))  # matmul with a transposed view is ~2.5x slower
+        V1 = Winv @ Ak
+        H += AkT @ (H @ V1)
+        G += (Ak @ (Winv @ G)) @ AkT
+        Ak = Ak @ V1
+        # Ak -> 0 like (closed loop)^(2^k) iff the limit is stabilising; what is left of
+        # the updates is ~|Ak|^2 |H|, and the Newton step after it squares that error.
+        flat = Ak.reshape(len(live), -1)
+        ak = np.einsum("ij,ij->i", flat, flat)
+        fin = ak <= tol
+        stop = fin | ~np.isfinite(ak)
+        if stop.any():
+            P[live[fin]] = H[fin]
+            done[live[fin]] = True
+            keep = ~stop
+            live, H, G, Ak = live[keep], H[keep], G[keep], Ak[keep]
+            if not live.size:
+                break
     return (P + _t(P)) / 2, done
 
 
-def _gain(A, B, Q, R, P) -> tuple[np.ndarray, np.ndarray]:
+def _newton(A, B, Q, R, P, alpha, inv) -> np.ndarray:
+    """P + ΔP: one Newton-Kleinman step, ΔP - Ac'ΔP Ac = (residual of P), Ac = A - BK(P).
+
+    The Stein equation is shifted like the pencil, F = (Ac - α)(I - αAc)^-1 and
+    W = (1 - α²)(I - αAc')^-1 res (I - αAc)^-1 leave its solution unchanged, and is then
+    summed by doubling, X = Σ F'^k W F^k. ΔP is ~1e-6 of P: stopping the sum at
+    |F|² <= 1e-6 instead of 1e-8 moved no gain by 1e-13 on 10,000 random designs."""
+    n = A.shape[-1]
+    a = alpha[:, None, None]
+    BtP = _t(B) @ P
+    K = inv(R + BtP @ B) @ (BtP @ A)
+    Ac = A - B @ K
+    res = np.ascontiguousarray(_t(Ac)) @ P @ Ac - P + Q + _t(K) @ R @ K
+    Uinv = inv(np.eye(n) - a * Ac)
+    F = (Ac - a * np.eye(n)) @ Uinv
+    X = (1 - a * a) * (np.ascontiguousarray(_t(Uinv)) @ ((res + _t(res)) / 2) @ Uinv)
+    dP = np.full_like(X, np.nan)
+    live = np.arange(len(X))
+    for _ in range(_MAX_ITER):
+        X = X + np.ascontiguousarray(_t(F)) @ X @ F
+        F = F @ F
+        flat = F.reshape(len(live), -1)
+        f = np.einsum("ij,ij->i", flat, flat)
+        fin = f <= 1e-6
+        stop = fin | ~np.isfinite(f)
+        if stop.any():
+            dP[live[fin]] = X[fin]
+            keep = ~stop
+            live, X, F = live[keep], X[keep], F[keep]
+            if not live.size:
+                break
+    return P + (dP + _t(dP)) / 2
+
+
+def _gain(A, B, Q, R, P, inv=None) -> tuple[np.ndarray, np.ndarray]:
     """K = (R + B'PB)^-1 B'PA and the relative Riccati residual per item."""
-    with np.errstate(all="ignore"):
-        BtP = _t(B) @ P
-        K = inv_lapack(R + BtP @ B) @ (BtP @ A)
-        res = _t(A) @ P @ A - P + Q - _t(BtP @ A) @ K
-        rel = np.max(np.abs(res), axis=(-2, -1)) / np.maximum(1.0, np.max(np.abs(P), axis=(-2, -1)))
+    BtP = _t(B) @ P
+    K = (inv or inv_lapack)(R + BtP @ B) @ (BtP @ A)
+    res = _t(A) @ P @ A - P + Q - _t(BtP @ A) @ K
+    rel = np.max(np.abs(res), axis=(-2, -1)) / np.maximum(1.0, np.max(np.abs(P), axis=(-2, -1)))
     return K, rel
 
 
-def dlqr_batch(A, B, Q, R, state_names: list[str] | None = None) -> BatchSolution:
+def _solve(A, B, Q, R, alpha, inv) -> tuple[np.ndarray, ...]:
+    """(P, K, rel) of one stack: shift, doubling, Newton step, checks."""
+    with np.errstate(all="ignore"):
+        G = B @ inv(R) @ _t(B)
+        A0, G0, H0 = _shifted(A, G, Q, alpha, inv) if alpha.any() else (A, G, Q)
+        P, done = _doubling(A0, G0, H0, inv, tol=1e-6)
+        P = _newton(A, B, Q, R, P, alpha, inv)
+        K, rel = _gain(A, B, Q, R, P, inv)
+    rel[~done] = np.inf
+    return P, K, rel
+
+
+def dlqr_batch(
+    A, B, Q, R, state_names: list[str] | None = None, threads: int | None = None, shift=0.0
+) -> BatchSolution:
     """Solve N discrete LQR problems at once. Inputs are stacks [N, ...] of checked matrices.
 
     Items that fail get NaN gains and a message in ``errors``; the rest are unaffected.
+    ``shift`` is α in [0, 1), per item or one for all: 0 is the plain doubling; for a plant
+    sampled at ts whose closed-loop poles are ~c rad/s, α = 1 - c·ts makes it converge
+    several times faster (see the module docstring). It changes the speed, not the answer.
+    ``threads`` (default: ``cores()``) splits large stacks: numpy's batched products release
+    the GIL, so the slices run in parallel; the answers do not depend on the split.
     """
     A, B, Q, R = (np.asarray(x, dtype=float) for x in (A, B, Q, R))
     N = A.shape[0]
+    alpha = np.clip(np.broadcast_to(np.asarray(shift, float), (N,)), 0.0, 1.0 - 1e-12)
     # Cofactors pay off only for large stacks: per call they cost ~25 numpy operations.
-    P, done = _sda(A, B, Q, R, inv_small if N >= 64 else inv_lapack)
-    K, rel = _gain(A, B, Q, R, P)
-    ok = done & np.isfinite(K).all(axis=(-2, -1)) & (rel <= _RESIDUAL_TOL)
+    inv = inv_small if N >= 64 else inv_lapack
+    parts = max(1, min(threads or cores(), N // _THREAD_MIN))
+    if parts == 1:
+        P, K, rel = _solve(A, B, Q, R, alpha, inv)
+    else:
+        if parts not in _pools:
+            _pools[parts] = ThreadPoolExecutor(parts, thread_name_prefix="dlqr")
+        cuts = np.array_split(np.arange(N), parts)
+        pieces = _pools[parts].map(lambda i: _solve(A[i], B[i], Q[i], R[i], alpha[i], inv), cuts)
+        P, K, rel = (np.concatenate(x) for x in zip(*pieces))
+    ok = np.isfinite(K).all(axis=(-2, -1)) & (rel <= _RESIDUAL_TOL)
     redo = np.flatnonzero(~ok)
-    if redo.size and N >= 64:  # second chance with pivoted LU before declaring failure
-        P2, done2 = _sda(A[redo], B[redo], Q[redo], R[redo], inv_lapack)
-        K2, rel2 = _gain(A[redo], B[redo], Q[redo], R[redo], P2)
-        P[redo], K[redo], rel[redo] = P2, K2, rel2
-        ok[redo] = done2 & np.isfinite(K2).all(axis=(-2, -1)) & (rel2 <= _RESIDUAL_TOL)
+    if redo.size and (alpha.any() or inv is not inv_lapack):  # again, unshifted, pivoted LU
+        r = redo
+        P[r], K[r], rel[r] = _solve(A[r], B[r], Q[r], R[r], np.zeros(len(r)), inv_lapack)
+        ok[r] = np.isfinite(K[r]).all(axis=(-2, -1)) & (rel[r] <= _RESIDUAL_TOL)
     for i in np.flatnonzero(~ok):  # last chance, one by one: scipy's QZ solver, then Newton
         rescued = _rescue(A[i], B[i], Q[i], R[i], P[i])
         if rescued is not None:

@@ -67,6 +67,31 @@ def test_batch_matches_40_digit_reference_on_every_gain():
         assert ours <= max(theirs, 1e-12), f"item {i}: control.dlqr {theirs:.2g} beat us {ours:.2g}"
 
 
+def test_hardest_designs_of_the_family_match_the_40_digit_reference():
+    # Of these 10,000 designs (the benchmark's), the first six are where the plain doubling
+    # run to convergence was off by 3e-7 to 9e-7 on a weakly weighted integral gain; the
+    # other four have the slowest closed loops (poles nearest z = 1). The Newton step must
+    # bring every gain within 1e-8 of the 40-digit reference.
+    ml, inertia, g, ts, Q, R = _paper_family(10_000, seed=0)
+    _, K, errors = design_arrays("coupled", ml, inertia, g, ts, Q, R)
+    assert errors == [None] * 10_000
+    A, B = integrator_plant(ml, inertia, g, ts, np.eye(2))
+    rho = np.abs(np.linalg.eigvals(A - B @ K)).max(axis=1)
+    for i in [3032, 3831, 6106, 7069, 7716, 9742, *np.argsort(rho)[-4:]]:
+        Kd, _, _ = control.dlqr(A[i], B[i], Q[i], R[i], method="scipy")
+        Km = dlqr_mp(A[i], B[i], Q[i], R[i], Kd)
+        np.testing.assert_allclose(K[i], Km, rtol=1e-8, atol=0, err_msg=f"item {i}, |z| = {rho[i]:.7f}")
+
+
+def test_shift_changes_the_speed_not_the_answer():
+    ml, inertia, g, ts, Q, R = _paper_family(300, seed=12)
+    A, B = integrator_plant(ml, inertia, g, ts, np.eye(2))
+    plain = dlqr_batch(A, B, Q, R, shift=0.0)
+    shifted = dlqr_batch(A, B, Q, R, shift=1.0 - 1.0 * ts)
+    assert plain.errors == shifted.errors == [None] * 300
+    np.testing.assert_allclose(shifted.K, plain.K, rtol=1e-9, atol=0)
+
+
 def test_batch_is_more_accurate_than_control_dlqr_at_the_paper_defaults():
     ml, inertia, g, ts = 34.29, 52.39, 9.81, 0.001
     K, _, _ = design_arrays("coupled", ml, inertia, g, ts)
@@ -87,6 +112,18 @@ def test_one_bad_item_does_not_spoil_the_batch():
     assert [e is None for e in errors] == [True, True, False, True, True]
     assert "not detectable" in errors[2] and "z = 1" in errors[2]
     assert np.isnan(K[2]).all() and np.isfinite(K[[0, 1, 3, 4]]).all()
+
+
+def test_threads_split_a_large_stack_without_changing_any_answer():
+    # Two slices on two threads: a bad item in either slice is still refused by itself,
+    # and every other gain is bit-for-bit what one thread computes.
+    ml, inertia, g, ts, Q, R = _paper_family(2 * 2048, seed=5)
+    Q[[10, 3000]] = 0.0
+    one = design_arrays("coupled", ml, inertia, g, ts, Q, R, threads=1)
+    two = design_arrays("coupled", ml, inertia, g, ts, Q, R, threads=2)
+    assert [i for i, e in enumerate(two[2]) if e] == [10, 3000]
+    assert two[2] == one[2]
+    np.testing.assert_array_equal(two[0], one[0])
 
 
 def test_unstabilisable_system_is_named():
