@@ -1,10 +1,26 @@
 """Load on a running footlab server over loopback: concurrent POST /api/design clients.
 
     python benchmarks/load.py [--url http://127.0.0.1:PORT] [--clients 32] [--seconds 20]
+                              [--mode both|varied|distinct] [--runs 1] [--server-pid PID]
 
 Without --url it starts `footlab serve` on a free loopback port itself and stops it after.
-Prints throughput, p50/p99 latency and errors (goal: zero errors, p99 < 50 ms at 32 clients).
-Request loops are bounded in time and stop by themselves; only loopback is ever contacted.
+Each client is closed loop: one keep-alive HTTP/1.1 connection, the next request sent when the
+previous answer has arrived. Two kinds of bodies, each run for --seconds:
+
+- varied: the four bodies of BODIES, cycled (the figures the README has always quoted);
+- distinct: every request has its own random Q_diag (and so its own gains), so no cache in
+  the server could fake the result.
+
+Prints per mode throughput, p50/p99 latency as the client sees it and in the app (the
+Server-Timing header), errors (non-200 answers and socket errors) and who used the cores:
+this generator (time.process_time), the server process (/proc/<pid>/stat) and the whole
+machine (/proc/stat, with the time the hypervisor stole). Goal: zero errors, p99 < 50 ms at
+32 clients.
+
+The generator is lean on purpose, since it shares the machine's cores with the server: raw
+asyncio streams, request bytes built without json, responses parsed only as far as the status
+line, Content-Length and Server-Timing. Request loops are bounded in time and stop by
+themselves; only loopback is ever contacted.
 """
 
 from __future__ import annotations
@@ -12,13 +28,17 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
+import os
+import random
 import socket
 import statistics
 import subprocess
 import sys
 import time
-
-import httpx
+import urllib.request
+from dataclasses import dataclass, field
+from urllib.parse import urlsplit
 
 BODIES = [
     {"case": "coupled"},
@@ -26,6 +46,16 @@ BODIES = [
     {"case": "coupled", "Q_diag": [1, 1, 5, 5], "params": {"ts": 0.002}},
     {"case": "difference"},
 ]
+STATES = {"coupled": 4, "sum": 3, "difference": 3}  # length of each body's Q_diag (GET /api/cases)
+TIMEOUT = 10.0  # s for one answer; longer is an error
+
+
+def loopback(url: str) -> bool:
+    host = urlsplit(url).hostname or ""
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 def free_port() -> int:
@@ -36,8 +66,9 @@ def free_port() -> int:
 
 @contextlib.contextmanager
 def server(url: str | None):
+    """Yield (url, pid or None): the given server, or one started here on a free loopback port."""
     if url:
-        yield url
+        yield url, None
         return
     port = free_port()
     proc = subprocess.Popen(
@@ -49,71 +80,272 @@ def server(url: str | None):
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
-                    break
+            with contextlib.suppress(OSError):
+                with urllib.request.urlopen(f"{url}/healthz", timeout=1) as r:
+                    if r.status == 200:
+                        break
             time.sleep(0.2)
         else:
             raise SystemExit("server did not start within 30 s")
-        yield url
+        yield url, proc.pid
     finally:
         proc.terminate()
         proc.wait(timeout=10)
 
 
-async def client(
-    http: httpx.AsyncClient, url: str, stop: float, lat: list, app_ms: list, errors: list, k: int
-) -> None:
+# --- who used the cores ---------------------------------------------------------------------
+
+
+def listening_pid(port: int) -> int | None:
+    """The pid of the process listening on loopback TCP ``port`` (Linux /proc; None if unseen)."""
+    inodes = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with contextlib.suppress(OSError), open(table) as f:
+            for line in f.readlines()[1:]:
+                cols = line.split()
+                if cols[3] == "0A" and int(cols[1].rsplit(":", 1)[1], 16) == port:  # 0A: LISTEN
+                    inodes.add(f"socket:[{cols[9]}]")
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        with contextlib.suppress(OSError):
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                with contextlib.suppress(OSError):
+                    if os.readlink(f"/proc/{pid}/fd/{fd}") in inodes:
+                        return int(pid)
+    return None
+
+
+def process_cpu(pid: int | None) -> float:
+    """CPU seconds (user + system, all threads) of ``pid`` so far; nan if unknown."""
+    if pid is None:
+        return float("nan")
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime, stime (fields 14, 15)
+
+
+def machine_cpu() -> tuple[float, float]:
+    """(busy, stolen) CPU seconds of the whole machine so far, from /proc/stat."""
+    with open("/proc/stat") as f:
+        t = [int(x) for x in f.readline().split()[1:]]
+    # user nice system idle iowait irq softirq steal guest guest_nice (guest is inside user)
+    busy = t[0] + t[1] + t[2] + t[5] + t[6]
+    return busy / CLK_TCK, t[7] / CLK_TCK
+
+
+# --- requests -------------------------------------------------------------------------------
+
+
+def request_bytes(host: str, body: bytes) -> bytes:
+    return (
+        f"POST /api/design HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {len(body)}\r\n\r\n"
+    ).encode() + body
+
+
+def varied_requests(host: str, k: int):
+    """The BODIES, cycled, each pre-encoded once (client ``k`` starts at body k)."""
+    encoded = [request_bytes(host, json.dumps(b, separators=(",", ":")).encode()) for b in BODIES]
     i = k
-    while time.monotonic() < stop:
-        body = BODIES[i % len(BODIES)]
+    while True:
+        yield encoded[i % len(encoded)]
         i += 1
+
+
+def distinct_requests(host: str, k: int):
+    """Like BODIES, but every request with its own Q_diag, log-uniform in [0.1, 100] per entry."""
+    rng = random.Random(k)
+    i = k
+    while True:
+        b = BODIES[i % len(BODIES)]
+        i += 1
+        q = ",".join(repr(10 ** rng.uniform(-1.0, 2.0)) for _ in range(STATES[b["case"]]))
+        params = ',"params":{"ts":0.002}' if "params" in b else ""
+        yield request_bytes(host, f'{{"case":"{b["case"]}","Q_diag":[{q}]{params}}}'.encode())
+
+
+MODES = {
+    "varied": ("varied", "the 4 BODIES, cycled", varied_requests),
+    "distinct": ("distinct", "random Q_diag per request", distinct_requests),
+}
+
+
+@dataclass
+class Tally:
+    lat: list[float] = field(default_factory=list)  # s, every request (errors included)
+    app_ms: list[float] = field(default_factory=list)  # Server-Timing of the 200 answers
+    errors: list[str] = field(default_factory=list)
+    bodies: set[int] = field(default_factory=set)  # hashes of the bodies sent
+
+
+async def exchange(reader, writer, req: bytes) -> tuple[int, bytes, bool]:
+    """Send one request, read its answer: (status, lower-cased head, server closes)."""
+    writer.write(req)
+    head = (await reader.readuntil(b"\r\n\r\n")).lower()
+    status = int(head[9:12])
+    i = head.find(b"\r\ncontent-length:")
+    if i >= 0:
+        await reader.readexactly(int(head[i + 17 : head.index(b"\r\n", i + 2)]))
+    elif b"\r\ntransfer-encoding: chunked" in head:
+        while size := int((await reader.readuntil(b"\r\n")).split(b";")[0], 16):
+            await reader.readexactly(size + 2)
+        await reader.readuntil(b"\r\n")  # no trailers from uvicorn: the empty line
+    else:
+        raise ValueError("answer without Content-Length")
+    return status, head, b"\r\nconnection: close" in head
+
+
+def server_ms(head: bytes) -> float:
+    i = head.find(b"app;dur=")
+    return float(head[i + 8 : head.index(b"\r\n", i)]) if i >= 0 else float("nan")
+
+
+async def client(host: str, port: int, requests, stop: float, tally: Tally | None) -> None:
+    """Closed loop until ``stop`` (time.monotonic): one request in flight at a time."""
+    reader = writer = None
+    while time.monotonic() < stop:
+        req = next(requests)
         t = time.perf_counter()
+        broken = True  # the connection is unusable after a socket error or a timeout
         try:
-            r = await http.post(f"{url}/api/design", json=body)
-            ok = r.status_code == 200
-            app_ms.append(float(r.headers.get("server-timing", "dur=nan").split("dur=")[1]))
-        except httpx.HTTPError as e:
-            ok, r = False, e
-        lat.append(time.perf_counter() - t)
-        if not ok:
-            errors.append(str(getattr(r, "status_code", r)))
+            async with asyncio.timeout(TIMEOUT):
+                if writer is None:
+                    reader, writer = await asyncio.open_connection(host, port)
+                status, head, closes = await exchange(reader, writer, req)
+            error, broken = (None if status == 200 else f"HTTP {status}"), closes
+        except TimeoutError:  # before OSError, of which it is a subclass
+            error = f"no answer within {TIMEOUT:g} s"
+        except (OSError, EOFError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, ValueError) as e:
+            error = f"{type(e).__name__}: {e}"
+        if tally is not None:  # None: warm-up, not recorded
+            tally.lat.append(time.perf_counter() - t)
+            tally.bodies.add(hash(req))
+            if error:
+                tally.errors.append(error)
+            else:
+                tally.app_ms.append(server_ms(head))
+        if broken:
+            if writer is not None:
+                writer.close()
+                reader = writer = None
+            if error:
+                await asyncio.sleep(0.01)  # no tight loop of failing reconnects
+    if writer is not None:
+        writer.close()
+        with contextlib.suppress(OSError):
+            await writer.wait_closed()
 
 
-async def drive(url: str, clients: int, seconds: float) -> tuple[list, list, list, float]:
-    lat: list[float] = []
-    app_ms: list[float] = []
-    errors: list[str] = []
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(limits=limits, timeout=10) as http:
-        await http.post(f"{url}/api/design", json=BODIES[0])  # warm-up
-        t0 = time.monotonic()
-        await asyncio.gather(
-            *(client(http, url, t0 + seconds, lat, app_ms, errors, k) for k in range(clients))
-        )
-        return lat, app_ms, errors, time.monotonic() - t0
+def pct(sorted_xs: list[float], q: float) -> float:
+    """Nearest-rank percentile of a sorted list (nan if empty)."""
+    if not sorted_xs:
+        return float("nan")
+    return sorted_xs[max(0, min(len(sorted_xs) - 1, int(q * len(sorted_xs) + 0.999999) - 1))]
+
+
+async def drive(url: str, mode: str, clients: int, seconds: float, warmup: float, pid: int | None) -> dict:
+    u = urlsplit(url)
+    host, port = u.hostname, u.port or 80
+    make = MODES[mode][2]
+    streams = [make(f"{host}:{port}", k) for k in range(clients)]
+    t0 = time.monotonic()
+    await asyncio.gather(*(client(host, port, s, t0 + warmup, None) for s in streams))
+    tally = Tally()
+    cpu0, srv0, (busy0, steal0) = time.process_time(), process_cpu(pid), machine_cpu()
+    t0 = time.monotonic()
+    await asyncio.gather(*(client(host, port, s, t0 + seconds, tally) for s in streams))
+    wall = time.monotonic() - t0
+    cpu1, srv1, (busy1, steal1) = time.process_time(), process_cpu(pid), machine_cpu()
+    lat_ms = sorted(x * 1e3 for x in tally.lat)
+    app_ms = sorted(tally.app_ms)
+    return {
+        "mode": mode,
+        "requests": len(lat_ms),
+        "distinct_bodies": len(tally.bodies),
+        "wall_s": wall,
+        "rps": len(lat_ms) / wall,
+        "p50_ms": pct(lat_ms, 0.50),
+        "p99_ms": pct(lat_ms, 0.99),
+        "max_ms": lat_ms[-1] if lat_ms else float("nan"),
+        "app_p50_ms": pct(app_ms, 0.50),
+        "app_p99_ms": pct(app_ms, 0.99),
+        "errors": len(tally.errors),
+        "error_examples": sorted(set(tally.errors))[:3],
+        # CPU in cores (CPU seconds per second of the run)
+        "cpu_generator": (cpu1 - cpu0) / wall,
+        "cpu_server": (srv1 - srv0) / wall,
+        "cpu_machine": (busy1 - busy0) / wall,
+        "cpu_stolen": (steal1 - steal0) / wall,
+        "server_cpu_ms_per_request": (srv1 - srv0) / max(len(lat_ms), 1) * 1e3,
+    }
+
+
+def report(r: dict) -> str:
+    name, what, _ = MODES[r["mode"]]
+    errors = f"{r['errors']}" + (f"  e.g. {r['error_examples']}" if r["errors"] else "")
+    return "\n".join(
+        [
+            f"  {name} bodies ({what}; {r['distinct_bodies']} distinct):",
+            f"    requests   : {r['requests']}  ({r['rps']:,.0f} req/s)",
+            f"    latency    : p50 {r['p50_ms']:.1f} ms, p99 {r['p99_ms']:.1f} ms, max {r['max_ms']:.1f} ms"
+            "  (goal p99 < 50 ms)",
+            f"    in the app : p50 {r['app_p50_ms']:.2f} ms, p99 {r['app_p99_ms']:.2f} ms (Server-Timing)",
+            f"    errors     : {errors}  (goal 0)",
+            f"    CPU, cores : server {r['cpu_server']:.2f} ({r['server_cpu_ms_per_request']:.2f} ms/request),"
+            f" this generator {r['cpu_generator']:.2f}, whole machine {r['cpu_machine']:.2f}"
+            f" of {os.cpu_count()}, stolen by the host {r['cpu_stolen']:.2f}",
+        ]
+    )
+
+
+MEDIAN_KEYS = ("rps", "p50_ms", "p99_ms", "app_p50_ms", "app_p99_ms", "errors", "cpu_server", "cpu_generator")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--url", help="a running server (default: start one on loopback)")
     ap.add_argument("--clients", type=int, default=32)
-    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--seconds", type=float, default=20.0, help="per mode and run (default: 20)")
+    ap.add_argument("--mode", choices=("both", *MODES), default="both", help="which bodies (default: both)")
+    ap.add_argument("--runs", type=int, default=1, help="repeat each mode; medians are printed (default: 1)")
+    ap.add_argument("--warmup", type=float, default=1.0, help="s of unrecorded load before each run")
+    ap.add_argument("--server-pid", type=int, help="pid for the server's CPU (default: found by its port)")
+    ap.add_argument("--json", metavar="FILE", help="also write every run's figures to FILE")
     a = ap.parse_args()
-    if a.url and not a.url.startswith(("http://127.", "http://localhost", "http://[::1]")):
+    if a.url and not loopback(a.url):
         raise SystemExit("load is only ever sent to loopback addresses")
-    with server(a.url) as url:
-        lat, app_ms, errors, wall = asyncio.run(drive(url, a.clients, a.seconds))
-    lat_ms = sorted(x * 1e3 for x in lat)
-    p99 = lat_ms[min(len(lat_ms) - 1, int(0.99 * len(lat_ms)))]
-    print(f"POST /api/design, {a.clients} concurrent clients, {wall:.1f} s on {url}")
-    print(f"  requests   : {len(lat)}  ({len(lat) / wall:,.0f} req/s)")
-    print(f"  latency    : p50 {statistics.median(lat_ms):.1f} ms, p99 {p99:.1f} ms  (goal p99 < 50 ms)")
-    app_ms.sort()
-    print(
-        f"  in the app : p50 {statistics.median(app_ms):.2f} ms, p99 {app_ms[int(0.99 * (len(app_ms) - 1))]:.2f} ms (Server-Timing)"
-    )
-    print(f"  errors     : {len(errors)}" + (f"  e.g. {errors[:3]}" if errors else "") + "  (goal 0)")
+    if a.url and not a.url.startswith("http://"):
+        raise SystemExit("only plain http:// is spoken here")
+    modes = list(MODES) if a.mode == "both" else [a.mode]
+    runs: list[dict] = []
+    with server(a.url) as (url, pid):
+        pid = a.server_pid or pid or listening_pid(urlsplit(url).port or 80)
+        print(
+            f"POST /api/design, {a.clients} concurrent closed-loop clients (keep-alive HTTP/1.1), "
+            f"{a.seconds:g} s per run, on {url} (server pid {pid or 'unknown: pass --server-pid'})"
+        )
+        for n in range(a.runs):
+            for mode in modes:
+                r = asyncio.run(drive(url, mode, a.clients, a.seconds, a.warmup, pid))
+                runs.append(r)
+                print(f"run {n + 1}/{a.runs}, {r['wall_s']:.1f} s" if a.runs > 1 else f"{r['wall_s']:.1f} s")
+                print(report(r), flush=True)
+    if a.runs > 1:
+        print(f"medians over {a.runs} runs:")
+        for mode in modes:
+            mine = [r for r in runs if r["mode"] == mode]
+            med = {k: statistics.median(r[k] for r in mine) for k in MEDIAN_KEYS}
+            print(
+                f"  {mode:8s}: {med['rps']:,.0f} req/s, p50 {med['p50_ms']:.1f} ms, p99 {med['p99_ms']:.1f} ms,"
+                f" in the app p50 {med['app_p50_ms']:.2f} / p99 {med['app_p99_ms']:.2f} ms,"
+                f" errors {sum(r['errors'] for r in mine)} in all, CPU server {med['cpu_server']:.2f}"
+                f" / generator {med['cpu_generator']:.2f} cores"
+            )
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(runs, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -1,16 +1,25 @@
 """REST routes under /api: list the cases, design gains (one or a batch), simulate.
 
-The handlers only translate: request model -> ``sim`` call -> response dict. Sync ``def``
-handlers on purpose: the numerics are CPU-bound and FastAPI runs them in a worker thread,
-off the event loop.
+The handlers only translate: request model -> ``sim`` call -> response dict. The numerics
+never run on the event loop, which also relays the lab's WebSockets: sync ``def`` handlers
+(batches of up to 1000 designs, simulations, MuJoCo) run in FastAPI's worker threads.
+``POST /api/design``, the one route clients call many times a second, is an ``async def``
+whose designs are coalesced (``Coalescer``): what arrives together is solved together, in
+one vectorised call in one worker thread. As a sync ``def`` each request hopped to a thread
+of its own and was solved alone: 2.1 ms of server CPU per request and p99 120 ms at 32
+clients, against 0.8 ms and 44 ms now (benchmarks/load.py; limiting the thread pool to 1-4
+threads instead did not help).
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
+import weakref
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
+import anyio
 import numpy as np
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
@@ -47,7 +56,10 @@ class FiniteJSONResponse(JSONResponse):
     JSONResponse would refuse (a 500) and which no strict JSON parser reads."""
 
     def render(self, content) -> bytes:
-        return json.dumps(finite(content), allow_nan=False, separators=(",", ":")).encode()
+        try:  # almost always all finite: one C-speed pass (a design: 24 us instead of 40)
+            return json.dumps(content, allow_nan=False, separators=(",", ":")).encode()
+        except ValueError:  # a NaN or an infinity somewhere: walk it to null them
+            return json.dumps(finite(content), allow_nan=False, separators=(",", ":")).encode()
 
 
 @contextmanager
@@ -65,33 +77,107 @@ def numerics(what: str) -> Iterator[None]:
         ) from e
 
 
+def designs(reqs: list[DesignRequest]) -> list[Design | FootlabError]:
+    """The ``Design`` of each request or the ``FootlabError`` it raised, in order, in as few
+    vectorised solves as ``sim.design.design_batch`` can; one bad request fails no other."""
+    try:
+        with numerics("design"):
+            return design_batch([r.to_sim() for r in reqs])
+    except FootlabError as e:  # one item broke the vectorised solve: isolate it
+        if len(reqs) == 1:
+            return [e]
+        out: list[Design | FootlabError] = []
+        for r in reqs:
+            out += designs([r])
+        return out
+
+
 def design_items(items: list[DesignRequest | InvalidItem]) -> list[dict]:
     """Design response or ``{"error": ...}`` per item, in order, in one vectorised call."""
     ok = [i for i, it in enumerate(items) if isinstance(it, DesignRequest)]
-    try:
-        with numerics("design"):
-            designs = design_batch([items[i].to_sim() for i in ok])
-    except FootlabError:  # one item broke the vectorised solve: isolate it
-        designs = []
-        for i in ok:
-            try:
-                with numerics("design"):
-                    designs += design_batch([items[i].to_sim()])
-            except FootlabError as e:
-                designs.append(e)
     out: list[dict] = [{"error": it.message} if isinstance(it, InvalidItem) else {} for it in items]
-    for i, d in zip(ok, designs, strict=True):
+    for i, d in zip(ok, designs([items[i] for i in ok]), strict=True):
         out[i] = {"error": str(d)} if isinstance(d, FootlabError) else design_response(d)
     return out
 
 
 def design_one(req: DesignRequest) -> Design:
     """The ``Design`` of one request; raises ``FootlabError`` (-> 422)."""
-    with numerics("design"):
-        (d,) = design_batch([req.to_sim()])
+    (d,) = designs([req])
     if isinstance(d, FootlabError):
         raise d
     return d
+
+
+# Designs per coalesced solve (~8 ms of CPU in a worker thread). Below dlqr_batch's threshold
+# for cofactor inverses (64 items), so a design comes out the same, to the last bit, whatever
+# arrived with it (tests/test_load_coalesce.py).
+COALESCE_MAX = 32
+
+
+class Coalescer:
+    """Single designs that are waiting at the same moment, solved in one vectorised call.
+
+    ``POST /api/design`` requests queue here. One task at a time hands up to ``COALESCE_MAX``
+    of them to ``designs`` in a worker thread, then the next lot: under load, each lot is what
+    arrived while the previous one was being solved. In a lot of 32 the numerics cost ~0.25 ms
+    a design instead of ~0.7 ms alone (grouping by case and the checks, plant and poles of
+    each design are what remains per item). Each waiter gets what ``design_one`` would have
+    given it, errors included: nothing is cached or shared between requests. One instance per
+    event loop (``coalescer()``).
+    """
+
+    def __init__(self) -> None:
+        self.pending: list[tuple[DesignRequest, asyncio.Future]] = []
+        self.task: asyncio.Task | None = None
+
+    async def design(self, req: DesignRequest) -> Design:
+        """The ``Design`` of ``req``; raises ``FootlabError`` (-> 422) as ``design_one``."""
+        loop = asyncio.get_running_loop()
+        future = loop.create_future()
+        self.pending.append((req, future))
+        if self.task is None:  # its first step comes after this pass of the loop: others join
+            self.task = loop.create_task(self._drain())
+        d = await future
+        if isinstance(d, FootlabError):
+            raise d
+        return d
+
+    async def _drain(self) -> None:
+        lot: list[tuple[DesignRequest, asyncio.Future]] = []
+        try:
+            while self.pending:
+                lot = [(r, f) for r, f in self.pending[:COALESCE_MAX] if not f.done()]
+                del self.pending[:COALESCE_MAX]
+                if not lot:
+                    continue
+                try:
+                    results = await anyio.to_thread.run_sync(designs, [r for r, _ in lot])
+                except Exception as e:  # a bug, not bad input: each waiter answers 500
+                    for _, f in lot:
+                        if not f.done():
+                            f.set_exception(e)
+                    continue
+                for (_, f), d in zip(lot, results, strict=True):
+                    if not f.done():  # a waiter may have been cancelled meanwhile
+                        f.set_result(d)
+        finally:
+            self.task = None
+            for _, f in lot + self.pending:  # still waiting only if this task was cancelled
+                f.cancel()
+            self.pending.clear()
+
+
+_coalescers: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, Coalescer] = weakref.WeakKeyDictionary()
+
+
+def coalescer() -> Coalescer:
+    """The running event loop's ``Coalescer`` (tests run several loops in one process)."""
+    loop = asyncio.get_running_loop()
+    c = _coalescers.get(loop)
+    if c is None:
+        c = _coalescers[loop] = Coalescer()
+    return c
 
 
 def _controller(req: SimulateRequest) -> Design:
@@ -158,8 +244,9 @@ def cases() -> dict:
 
 
 @router.post("/design", summary="Design the gains of one case", response_model=DesignOut)
-def design(req: DesignRequest):
-    return FiniteJSONResponse(design_response(design_one(req)))
+async def design(req: DesignRequest):
+    # async: validation and rendering on the loop, the numerics coalesced in a worker thread.
+    return FiniteJSONResponse(design_response(await coalescer().design(req)))
 
 
 @router.post(

@@ -8,6 +8,7 @@ and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import sys
@@ -183,15 +184,23 @@ def _serve(args: argparse.Namespace) -> None:
     from server.lab import LabConfig
 
     app.state.lab_config = LabConfig(port=args.lab_port, max_sessions=args.max_sessions)
+    # What is loaded now (numpy, scipy, MuJoCo, viser, FastAPI, the app: ~80k objects) lives
+    # as long as the process. Frozen, the garbage collector no longer walks it on every full
+    # pass: those passes took 35-75 ms, about once a second at 1000 requests/s, and stalled
+    # every request in flight (the p99 of benchmarks/load.py); now they take ~4 ms.
+    gc.collect()
+    gc.freeze()
     # WebSocket pings every 2 s, 3 s to answer: a lab tab whose network vanished (no close
     # frame) is dropped, and its session freed, within 5 s. No permessage-deflate: viser
     # zstd-compresses its messages' structure itself, the rest is float arrays, and
     # deflating every lab frame (~2.5 MB/s with 20 sessions) cost a quarter of a core
-    # (benchmarks/sessions.py, 20 sessions: 0.98 -> 0.73 cores).
+    # (benchmarks/sessions.py, 20 sessions: 0.98 -> 0.73 cores). HTTP parsed by httptools
+    # (C), not h11 (pure Python): ~0.1 ms less server CPU per request (benchmarks/load.py).
     uvicorn.run(
         app,
         host=args.host,
         port=args.port,
+        http="httptools",
         ws_ping_interval=2.0,
         ws_ping_timeout=3.0,
         ws_per_message_deflate=False,

@@ -1,0 +1,140 @@
+"""POST /api/design under concurrent load: designs that arrive together are solved together
+(server.api.Coalescer), and each answer is exactly the one the request would get alone."""
+
+from __future__ import annotations
+
+import asyncio
+import random
+import threading
+
+import httpx
+import pytest
+
+import server.api as api
+from server.app import create_app
+
+ORIGINAL_DESIGN_BATCH = api.design_batch
+
+
+def _bodies() -> list[dict]:
+    """Good designs with distinct weights over several cases and feet, and bad ones of each
+    kind that reaches the numerics: unknown case, wrong shape, out of range, unsolvable."""
+    rng = random.Random(6)
+    states = {"coupled": 4, "sum": 3, "difference": 3, "independent": 3, "alternate": 4}
+    out: list[dict] = []
+    for i in range(36):
+        case = list(states)[i % len(states)]
+        body = {"case": case, "Q_diag": [10 ** rng.uniform(-1, 2) for _ in range(states[case])]}
+        if i % 4 == 1:
+            body["params"] = {"ts": 0.002}
+        out.append(body)
+    out += [
+        {"case": "coupled", "feet": 3},
+        {"case": "sum", "feet": 3, "R_diag": [2.0]},
+        {"case": "robot"},
+        {},
+        {"case": "nope"},
+        {"case": "coupled", "Q_diag": [1, 2]},
+        {"case": "coupled", "Q_diag": [1, 1, 0, 0]},  # undetectable: 422 with the PBH reason
+        {"params": {"ts": 5}},
+        {"case": "coupled", "Q_diag": ["1", 1, 1, 1]},  # refused by pydantic, never queued
+    ]
+    return out
+
+
+def _client(app) -> httpx.AsyncClient:
+    return httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test")
+
+
+@pytest.fixture
+def batch_sizes(monkeypatch):
+    sizes: list[int] = []
+
+    def recording(requests):
+        sizes.append(len(requests))
+        return ORIGINAL_DESIGN_BATCH(requests)
+
+    monkeypatch.setattr(api, "design_batch", recording)
+    return sizes
+
+
+def test_concurrent_answers_are_those_of_lone_requests(batch_sizes):
+    app = create_app()
+    bodies = _bodies()
+
+    async def scenario():
+        async with _client(app) as c:
+            alone = [await c.post("/api/design", json=b) for b in bodies]
+            n_alone = len(batch_sizes)
+            together = await asyncio.gather(*(c.post("/api/design", json=b) for b in bodies))
+        return alone, n_alone, together
+
+    alone, n_alone, together = asyncio.run(scenario())
+    assert all(s == 1 for s in batch_sizes[:n_alone]), "one request at a time must be solved alone"
+    coalesced = batch_sizes[n_alone:]
+    assert max(coalesced) > 1, f"concurrent requests were solved one by one: lots of {coalesced}"
+    assert max(coalesced) <= api.COALESCE_MAX, f"lots of {coalesced}, limit {api.COALESCE_MAX}"
+    assert {a.status_code for a in alone} == {200, 422}
+    for body, a, t in zip(bodies, alone, together, strict=True):
+        # Byte for byte: every gain, pole and error message as if the request came alone.
+        assert (t.status_code, t.content) == (a.status_code, a.content), f"different answer to {body}"
+    assert app.state.unexpected_errors == 0
+
+
+def test_designs_run_in_a_worker_thread_not_on_the_event_loop(monkeypatch):
+    threads: set[int] = set()
+
+    def recording(requests):
+        threads.add(threading.get_ident())
+        return ORIGINAL_DESIGN_BATCH(requests)
+
+    monkeypatch.setattr(api, "design_batch", recording)
+
+    async def scenario():
+        async with _client(create_app()) as c:
+            rs = await asyncio.gather(*(c.post("/api/design", json={}) for _ in range(8)))
+        return threading.get_ident(), rs
+
+    loop_thread, rs = asyncio.run(scenario())
+    assert [r.status_code for r in rs] == [200] * 8
+    assert threads and loop_thread not in threads, "the numerics ran on the event loop (it relays the lab)"
+
+
+def test_a_bug_in_the_numerics_is_a_500_for_its_lot_and_the_queue_goes_on(monkeypatch):
+    app = create_app()
+
+    def broken(requests):
+        raise RuntimeError("simulated bug")
+
+    async def scenario():
+        async with httpx.AsyncClient(
+            transport=httpx.ASGITransport(app=app, raise_app_exceptions=False), base_url="http://test"
+        ) as c:
+            with monkeypatch.context() as m:
+                m.setattr(api, "design_batch", broken)
+                failed = await asyncio.gather(*(c.post("/api/design", json={}) for _ in range(3)))
+            after = await c.post("/api/design", json={})
+        return failed, after
+
+    failed, after = asyncio.run(scenario())
+    assert [r.status_code for r in failed] == [500] * 3
+    assert "internal error (RuntimeError)" in failed[0].json()["detail"]
+    assert after.status_code == 200, "the queue must serve the next request after a failed lot"
+    assert app.state.unexpected_errors == 3
+
+
+def test_a_cancelled_waiter_does_not_hold_up_the_others():
+    req = api.DesignRequest()
+
+    async def scenario():
+        c = api.coalescer()
+        tasks = [asyncio.create_task(c.design(req)) for _ in range(3)]
+        await asyncio.sleep(0)  # all three queued, the solve not yet started
+        tasks[1].cancel()
+        done = await asyncio.gather(*tasks, return_exceptions=True)
+        return done, c
+
+    (d0, d1, d2), c = asyncio.run(scenario())
+    assert isinstance(d1, asyncio.CancelledError)
+    assert d0.K.tolist() == d2.K.tolist() == api.design_one(req).K.tolist()
+    assert c.task is None and not c.pending, "the queue must be idle once every waiter is answered"
