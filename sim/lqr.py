@@ -191,8 +191,9 @@ def _newton(A, B, Q, R, P, alpha, inv) -> np.ndarray:
 
     The Stein equation is shifted like the pencil, F = (Ac - α)(I - αAc)^-1 and
     W = (1 - α²)(I - αAc')^-1 res (I - αAc)^-1 leave its solution unchanged, and is then
-    summed by doubling, X = Σ F'^k W F^k. ΔP is ~1e-6 of P: stopping the sum at
-    |F|² <= 1e-6 instead of 1e-8 moved no gain by 1e-13 on 10,000 random designs."""
+    summed by doubling, X = Σ F'^k W F^k. ΔP is ~1e-6 of P, so it needs few digits:
+    stopping the sum at |F|² <= 1e-4 instead of 1e-8 moved no gain by more than 1e-12 on
+    10,000 random designs."""
     n = A.shape[-1]
     a = alpha[:, None, None]
     BtP = _t(B) @ P
@@ -209,7 +210,7 @@ def _newton(A, B, Q, R, P, alpha, inv) -> np.ndarray:
         F = F @ F
         flat = F.reshape(len(live), -1)
         f = np.einsum("ij,ij->i", flat, flat)
-        fin = f <= 1e-6
+        fin = f <= 1e-4
         stop = fin | ~np.isfinite(f)
         if stop.any():
             dP[live[fin]] = X[fin]
@@ -250,8 +251,9 @@ def dlqr_batch(
     ``shift`` is α in [0, 1), per item or one for all: 0 is the plain doubling; for a plant
     sampled at ts whose closed-loop poles are ~c rad/s, α = 1 - c·ts makes it converge
     several times faster (see the module docstring). It changes the speed, not the answer.
-    ``threads`` (default: ``cores()``) splits large stacks: numpy's batched products release
-    the GIL, so the slices run in parallel; the answers do not depend on the split.
+    ``threads`` (default: ``cores()``) splits large stacks into slices run in parallel: numpy's
+    batched products release the GIL (the cofactor inverses' small operations mostly do not,
+    so two threads gain 1.0-1.4x); the answers do not depend on the split.
     """
     A, B, Q, R = (np.asarray(x, dtype=float) for x in (A, B, Q, R))
     N = A.shape[0]
