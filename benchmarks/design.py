@@ -14,16 +14,23 @@ numpy's batched products release the GIL); the control.dlqr loop runs on one cor
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
+import os
 
-import control
-import numpy as np
+# One BLAS thread: the loop's LAPACK calls are on 12 x 12 matrices, where OpenBLAS's
+# threads only spin; on a busy machine they made control.dlqr 4-35x slower (0.6 ms per
+# design with one thread, 2.5-21 ms with the default). Set before numpy is imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from sim.design import design_arrays
-from sim.lqr import cores
-from sim.model import integrator_plant
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import control  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sim.design import design_arrays  # noqa: E402
+from sim.lqr import cores  # noqa: E402
+from sim.model import integrator_plant  # noqa: E402
 
 
 def random_designs(n: int, seed: int = 0):
