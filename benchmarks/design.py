@@ -7,9 +7,8 @@ Both designers solve the same N random coupled-case designs (parameters around T
 diagonal Q and R over four decades). The runs are interleaved: each repeat times the
 batched designer on all N designs, then the loop on the next N/repeats of them, so a
 busy spell on a shared machine slows both; figures are medians over repeats, and the
-ratio is the median of the per-repeat ratios. The
-batched designer is timed on one thread and with its default (one thread per core:
-numpy's batched products release the GIL); the control.dlqr loop runs on one core.
+ratio is the median of the per-repeat ratios. The batched designer is timed on one
+thread and with its default (one thread per core); the control.dlqr loop runs on one.
 """
 
 from __future__ import annotations

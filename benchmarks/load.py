@@ -1,7 +1,9 @@
-"""Load on a running footlab server over loopback: concurrent POST /api/design clients.
+"""Load on a running footlab server over loopback: concurrent POST /api/design clients,
+then N concurrent live lab sessions.
 
     python benchmarks/load.py [--url http://127.0.0.1:PORT] [--clients 32] [--seconds 20]
                               [--mode both|varied|distinct] [--runs 1] [--server-pid PID]
+                              [--sessions 16,20,24,28]
 
 Without --url it starts `footlab serve` on a free loopback port itself and stops it after.
 Each client is closed loop: one keep-alive HTTP/1.1 connection, the next request sent when the
@@ -21,6 +23,12 @@ The generator is lean on purpose, since it shares the machine's cores with the s
 asyncio streams, request bytes built without json, responses parsed only as far as the status
 line, Content-Length and Server-Timing. Request loops are bounded in time and stop by
 themselves; only loopback is ever contacted.
+
+Then, for each count in --sessions, it opens that many headless lab tabs (real WebSocket
+clients of the viser protocol through /lab, from benchmarks/sessions.py), and prints how
+many sessions ran in real time (real-time factor >= 0.97, scenes >= 30 Hz) and the count at
+which the live sims drop below real time: the first count where a session lags at the end of
+the window or the median session lags over it (goal: >= 20 on 2 cores). --sessions "" skips it.
 """
 
 from __future__ import annotations
@@ -65,14 +73,15 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def server(url: str | None):
+def server(url: str | None, max_sessions: int):
     """Yield (url, pid or None): the given server, or one started here on a free loopback port."""
     if url:
         yield url, None
         return
     port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", str(port)],
+        [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
+        + ["--max-sessions", str(max_sessions)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -300,6 +309,39 @@ def report(r: dict) -> str:
     )
 
 
+def lab_sessions(url: str, counts: list[int], seconds: float, pid: int | None) -> None:
+    """benchmarks/sessions.py's measurement at each count, and where real time is lost."""
+    import sessions  # benchmarks/sessions.py (it drops this folder from sys.path: no shadowing)
+    import viser
+
+    proto = f"viser-v{viser.__version__}"
+    print(f"live lab sessions, {seconds:g} s window per count")
+    print(
+        f"  {'N':>4} {'RTF min':>8} {'RTF med':>8} {'scene Hz min':>12} {'med':>6} {'CPU cores':>9} {'real-time':>9}"
+    )
+    below = None
+    for n in counts:
+        r = asyncio.run(sessions.measure(url, n, seconds, proto, pid))
+        cpu = "–" if r["cpu_cores"] is None else f"{r['cpu_cores']:.2f}"
+        print(
+            f"  {n:>4} {r['rtf_min']:>8.3f} {r['rtf_median']:>8.3f} {r['scene_hz_min']:>12.1f}"
+            f" {r['scene_hz_median']:>6.1f} {cpu:>9} {r['real_time_sessions']:>5}/{n}",
+            flush=True,
+        )
+        # Below real time: a session lagging at the end, or the median session lagging.
+        lagging = r["real_time_sessions"] < n or r["rtf_median"] < 0.97 or r["scene_hz_median"] < 30
+        if below is None and lagging:
+            below = n
+        deadline = time.monotonic() + 10  # let the closed tabs' sessions end before the next count
+        while sessions.get(url + "/api/lab/sessions")["count"] and time.monotonic() < deadline:
+            time.sleep(0.2)
+    print(
+        "  live sims drop below real time at "
+        + (f"{below} sessions" if below else f"none of the counts tried (all real time up to {max(counts)})")
+        + "  (goal: >= 20 in real time)"
+    )
+
+
 MEDIAN_KEYS = ("rps", "p50_ms", "p99_ms", "app_p50_ms", "app_p99_ms", "errors", "cpu_server", "cpu_generator")
 
 
@@ -313,14 +355,17 @@ def main() -> None:
     ap.add_argument("--warmup", type=float, default=1.0, help="s of unrecorded load before each run")
     ap.add_argument("--server-pid", type=int, help="pid for the server's CPU (default: found by its port)")
     ap.add_argument("--json", metavar="FILE", help="also write every run's figures to FILE")
+    ap.add_argument("--sessions", default="16,20,24,28", help='lab session counts to try ("" skips)')
+    ap.add_argument("--session-seconds", type=float, default=6.0, help="measurement window per count")
     a = ap.parse_args()
+    counts = [int(c) for c in a.sessions.split(",") if c.strip()]
     if a.url and not loopback(a.url):
         raise SystemExit("load is only ever sent to loopback addresses")
     if a.url and not a.url.startswith("http://"):
         raise SystemExit("only plain http:// is spoken here")
     modes = list(MODES) if a.mode == "both" else [a.mode]
     runs: list[dict] = []
-    with server(a.url) as (url, pid):
+    with server(a.url, max(counts, default=1)) as (url, pid):
         pid = a.server_pid or pid or listening_pid(urlsplit(url).port or 80)
         print(
             f"POST /api/design, {a.clients} concurrent closed-loop clients (keep-alive HTTP/1.1), "
@@ -332,6 +377,8 @@ def main() -> None:
                 runs.append(r)
                 print(f"run {n + 1}/{a.runs}, {r['wall_s']:.1f} s" if a.runs > 1 else f"{r['wall_s']:.1f} s")
                 print(report(r), flush=True)
+        if counts:
+            lab_sessions(url, counts, a.session_seconds, pid)
     if a.runs > 1:
         print(f"medians over {a.runs} runs:")
         for mode in modes:

@@ -58,9 +58,9 @@ class Native:
     mass_scale: float = 1.0  # design on ml·s, I·s (case 3: 1/N)
 
 
-# The closed-loop poles of these designs lie within ~0.05-50 rad/s; shifting the doubling
-# by about their geometric middle maps them well inside the unit disc (sim/lqr.py) and
-# halves its iterations on the benchmark's random designs (10 at most instead of 22).
+# The closed-loop poles of these designs lie within ~0.01-100 rad/s (the benchmark's random
+# designs); shifting the doubling by about their geometric middle maps them well inside the
+# unit disc (sim/lqr.py) and more than halves its iterations (10 at most instead of 22).
 SHIFT_RATE = 1.0  # rad/s
 
 
