@@ -30,7 +30,7 @@ from sim.checks import DesignError, FootlabError, check_matrix, check_weight
 from sim.lqr import dlqr_batch
 from sim.model import common_states, integrator_plant, plant
 from sim.params import BalanceParams
-from sim.structure import Structure, analyse
+from sim.structure import Structure, analyse, analyse_batch
 
 K_ROBOT = np.array([[468.0, 1.0, 0.001, -0.998], [468.0, 1.0, -0.998, 0.001]])  # Eq. 10
 K_PAPER = np.array([[468.0, 185.0, 0.001, -0.998], [468.0, 185.0, -0.998, 0.001]])  # Eq. 9
@@ -221,10 +221,12 @@ def design_batch(requests: list[dict]) -> list[Design | FootlabError]:
         K, Kn, errors = design_arrays(case, *cols, Q=Q, R=R, feet=feet)
         nat = native(case, feet)
         states = common_states(feet)
+        solved = [j for j, e in enumerate(errors) if not e]
+        A, B = integrator_plant(*(c[solved] for c in cols), np.eye(feet))  # = plant(p, feet) each
+        structures = dict(zip(solved, analyse_batch(K[solved], A, B)))
         for j, (i, (_, p, _, Qm, Rm)) in enumerate(items):
             if errors[j]:
                 out[i] = DesignError(f"case {case!r}: {errors[j]}")
                 continue
-            A, B = plant(p, feet)
-            out[i] = Design(case, p, feet, states, K[j], nat.states, Kn[j], Qm, Rm, analyse(K[j], A, B))
+            out[i] = Design(case, p, feet, states, K[j], nat.states, Kn[j], Qm, Rm, structures[j])
     return out  # type: ignore[return-value]

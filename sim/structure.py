@@ -32,39 +32,49 @@ class Structure:
 
 def analyse(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> Structure:
     """Structure of K (feet x feet+2) for the plant (A, B) of ``sim.model.plant``."""
+    return analyse_batch(np.asarray(K, float)[None], np.asarray(A)[None], np.asarray(B)[None])[0]
+
+
+def analyse_batch(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> list[Structure]:
+    """``analyse`` of a stack: K [N, feet, feet+2], A [N, n, n], B [N, n, feet]. One
+    eigen-decomposition call for the stack; item i's answer does not depend on the others."""
     K = np.asarray(K, float)
-    feet = K.shape[0]
-    integ = K[:, 2:]
+    N, feet, n = K.shape
+    integ = K[:, :, 2:]
+    diag = np.einsum("kii->ki", integ)
     off = ~np.eye(feet, dtype=bool)
-    I1 = float(np.mean(np.diag(integ)))
-    I2 = float(np.mean(integ[off])) if feet > 1 else 0.0
-    Acl = A - B @ K
-    poles, vecs = np.linalg.eig(Acl)
+    I1 = diag.mean(axis=1)
+    I2 = integ[:, off].mean(axis=1) if feet > 1 else np.zeros(N)
+    poles, vecs = np.linalg.eig(A - B @ K)
     # PBH: a mode is hidden when its eigenvector produces no θ, θ̇ or torque.
-    C = np.vstack([np.eye(2, A.shape[0]), -K])
-    seen = np.linalg.norm(C @ vecs, axis=0)
-    hidden = seen <= 1e-9 * np.linalg.norm(C) * np.linalg.norm(vecs, axis=0)
+    C = np.concatenate([np.broadcast_to(np.eye(2, n), (N, 2, n)), -K], axis=1)
+    seen = np.linalg.norm(C @ vecs, axis=1)
+    hidden = seen <= 1e-9 * np.linalg.norm(C, axis=(1, 2))[:, None] * np.linalg.norm(vecs, axis=1)
     mags = np.abs(poles)
-    margin = float(np.max(mags[~hidden], initial=0.0))
+    margin = np.where(hidden, 0.0, mags).max(axis=1)
     # Eq. 5's symmetry, to what double precision resolves of the whole gain (I1 can be
     # 1e6 times smaller than P): equal P, D and own-integrator gains, permuted cross terms.
-    tol = 1e-9 * float(np.max(np.abs(K)))
-    cross = np.sort(integ, axis=1)
+    tol = 1e-9 * np.abs(K).max(axis=(1, 2))[:, None]
+    cross = np.sort(integ, axis=2)
     perm_ok = (
-        np.all(np.abs(K[:, :2] - K[0, :2]) <= tol)
-        and np.all(np.abs(np.diag(integ) - integ[0, 0]) <= tol)
-        and np.all(np.abs(cross - cross[0]) <= tol)
+        (np.abs(K[:, :, :2] - K[:, :1, :2]).max(axis=2) <= tol).all(axis=1)
+        & (np.abs(diag - diag[:, :1]) <= tol).all(axis=1)
+        & (np.abs(cross - cross[:, :1]).max(axis=2) <= tol).all(axis=1)
     )
-    return Structure(
-        P=float(np.mean(K[:, 0])),
-        D=float(np.mean(K[:, 1])),
-        I1=I1,
-        I2=I2,
-        cross_coupling=abs(I2) / abs(I1) if I1 != 0 else None,
-        symmetric=bool(perm_ok),
-        poles=poles,
-        hidden=hidden,
-        stability_margin=margin,
-        spectral_radius=float(np.max(mags)),
-        stable=margin < 1.0,
-    )
+    P, D = K[:, :, 0].mean(axis=1), K[:, :, 1].mean(axis=1)
+    return [
+        Structure(
+            P=float(P[i]),
+            D=float(D[i]),
+            I1=float(I1[i]),
+            I2=float(I2[i]),
+            cross_coupling=abs(float(I2[i])) / abs(float(I1[i])) if I1[i] != 0 else None,
+            symmetric=bool(perm_ok[i]),
+            poles=poles[i],
+            hidden=hidden[i],
+            stability_margin=float(margin[i]),
+            spectral_radius=float(mags[i].max()),
+            stable=bool(margin[i] < 1.0),
+        )
+        for i in range(N)
+    ]

@@ -148,3 +148,24 @@ def test_weight_shapes_and_custom_gains():
     assert d.case == "custom" and not d.structure.stable  # Eq. 10 on the nominal model: see README
     with pytest.raises(FootlabError, match=r"expected \(2, 4\)"):
         from_gains(np.eye(2))
+
+
+def test_a_batch_analyses_each_design_as_it_would_alone():
+    # design_batch analyses a group in one call; item i must not depend on the others
+    # (hidden integrator modes of cases 1 and 2 included).
+    reqs = [{"case": c, "Q": q} for c, q in [("sum", [1, 2, 3]), ("sum", [5, 1, 1]), ("difference", None)]]
+    reqs += [{"case": "coupled", "Q": [1, 1, 10**k, 1]} for k in (-2, 0, 2)]
+    for together, req in zip(design_batch(reqs), reqs, strict=True):
+        (alone,) = design_batch([req])
+        s, t = alone.structure, together.structure
+        assert (s.P, s.D, s.I1, s.I2, s.symmetric, s.stability_margin) == (
+            t.P,
+            t.D,
+            t.I1,
+            t.I2,
+            t.symmetric,
+            t.stability_margin,
+        ), req
+        np.testing.assert_array_equal(s.poles, t.poles)
+        np.testing.assert_array_equal(s.hidden, t.hidden)
+    assert design_batch(reqs[:2])[0].structure.hidden.sum() == 1  # case 1's a_left - a_right
