@@ -7,7 +7,7 @@ never run on the event loop, which also relays the lab's WebSockets: sync ``def`
 whose designs are coalesced (``Coalescer``): what arrives together is solved together, in
 one vectorised call in one worker thread. As a sync ``def`` each request hopped to a thread
 of its own and was solved alone: 2.1 ms of server CPU per request and p99 120 ms at 32
-clients, against 0.8 ms and 44 ms now (benchmarks/load.py; limiting the thread pool to 1-4
+clients, against ~0.7 ms and 37 ms now (benchmarks/load.py; limiting the thread pool to 1-4
 threads instead did not help).
 """
 
@@ -109,7 +109,7 @@ def design_one(req: DesignRequest) -> Design:
     return d
 
 
-# Designs per coalesced solve (~8 ms of CPU in a worker thread). Below dlqr_batch's threshold
+# Designs per coalesced solve (~3 ms of CPU in a worker thread). Below dlqr_batch's threshold
 # for cofactor inverses (64 items), so a design comes out the same, to the last bit, whatever
 # arrived with it (tests/test_load_coalesce.py).
 COALESCE_MAX = 32
@@ -120,11 +120,10 @@ class Coalescer:
 
     ``POST /api/design`` requests queue here. One task at a time hands up to ``COALESCE_MAX``
     of them to ``designs`` in a worker thread, then the next lot: under load, each lot is what
-    arrived while the previous one was being solved. In a lot of 32 the numerics cost ~0.25 ms
-    a design instead of ~0.7 ms alone (grouping by case and the checks, plant and poles of
-    each design are what remains per item). Each waiter gets what ``design_one`` would have
-    given it, errors included: nothing is cached or shared between requests. One instance per
-    event loop (``coalescer()``).
+    arrived while the previous one was being solved. In a lot of 32 the numerics cost ~0.09 ms
+    a design instead of ~0.6 ms alone (what remains per item is mostly checking its input).
+    Each waiter gets what ``design_one`` would have given it, errors included: nothing is
+    cached or shared between requests. One instance per event loop (``coalescer()``).
     """
 
     def __init__(self) -> None:
