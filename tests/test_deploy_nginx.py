@@ -108,7 +108,7 @@ def test_limits_and_errors_pass_through_nginx(stack):
 
 
 def test_lab_websockets_through_nginx_stick_to_one_replica_each(stack):
-    # The WebSocket upgrade (with viser's subprotocol) passes through nginx, and six clients'
+    # The WebSocket upgrade (with viser's subprotocol) passes through nginx, and clients'
     # lab sessions are spread over both replicas by their addresses.
     import asyncio
 
@@ -133,16 +133,24 @@ def test_lab_websockets_through_nginx_stick_to_one_replica_each(stack):
         return ws
 
     async def scenario():
-        socks = [await open_lab(k) for k in range(2, 8)]
+        # Which address lands where depends on the replicas' (free, so random) ports in the
+        # consistent-hash ring: six fixed addresses all hashed to one replica in ~3% of runs.
+        # So open sessions from new addresses until both replicas hold some (12 at most).
+        socks, counts = [], [0] * len(replicas)
         try:
-            counts = await asyncio.to_thread(_session_counts, replicas, len(socks))
+            for k in range(2, 14):
+                socks.append(await open_lab(k))
+                if len(socks) >= 6:
+                    counts = await asyncio.to_thread(_session_counts, replicas, len(socks))
+                    if min(counts) >= 1:
+                        break
         finally:
             for ws in socks:
                 await ws.close()
-        return counts
+        return len(socks), counts
 
-    counts = asyncio.run(scenario())
-    assert sum(counts) == 6 and min(counts) >= 1, f"lab sessions per replica: {counts}"
+    opened, counts = asyncio.run(scenario())
+    assert sum(counts) == opened and min(counts) >= 1, f"lab sessions per replica: {counts}"
 
 
 def _session_counts(ports: list[int], want: int, timeout: float = 10.0) -> list[int]:

@@ -4,6 +4,8 @@ codes passed through; and the real viser lab behind it (sessions, cap, cleanup).
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import ctypes
 import gc
 import gzip
 import http
@@ -333,7 +335,11 @@ def test_connect_disconnect_cycles_leak_no_sessions_views_or_threads():
 
 
 def rss_mib() -> float:
-    """This process's resident memory (the server runs in it), MiB."""
+    """This process's resident memory (the server runs in it), MiB, after glibc has returned
+    its freed heap to the system: without that, RSS wandered by 10-30 MiB per 50 sessions
+    (freed but kept by malloc, no more Python objects) and the check below was flaky."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
     for line in Path("/proc/self/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
