@@ -39,7 +39,6 @@ import contextlib
 import json
 import os
 import random
-import socket
 import statistics
 import subprocess
 import sys
@@ -47,6 +46,10 @@ import time
 import urllib.request
 from dataclasses import dataclass, field
 from urllib.parse import urlsplit
+
+# benchmarks/sessions.py: lab tabs, free_port, cpu_seconds. It drops this folder from
+# sys.path, so benchmarks/mujoco.py cannot shadow the mujoco package.
+import sessions
 
 BODIES = [
     {"case": "coupled"},
@@ -66,19 +69,13 @@ def loopback(url: str) -> bool:
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextlib.contextmanager
 def server(url: str | None, max_sessions: int):
     """Yield (url, pid or None): the given server, or one started here on a free loopback port."""
     if url:
         yield url, None
         return
-    port = free_port()
+    port = sessions.free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
         + ["--max-sessions", str(max_sessions)],
@@ -128,11 +125,9 @@ def process_cpu(pid: int | None) -> float:
     if pid is None:
         return float("nan")
     try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
+        return sessions.cpu_seconds(pid)
     except OSError:
         return float("nan")
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime, stime (fields 14, 15)
 
 
 def machine_cpu() -> tuple[float, float]:
@@ -310,33 +305,20 @@ def report(r: dict) -> str:
 
 
 def lab_sessions(url: str, counts: list[int], seconds: float, pid: int | None) -> None:
-    """benchmarks/sessions.py's measurement at each count, and where real time is lost."""
-    import sessions  # benchmarks/sessions.py (it drops this folder from sys.path: no shadowing)
-    import viser
-
-    proto = f"viser-v{viser.__version__}"
+    """benchmarks/sessions.py's sweep over the counts, and where real time is lost."""
     print(f"live lab sessions, {seconds:g} s window per count")
-    print(
-        f"  {'N':>4} {'RTF min':>8} {'RTF med':>8} {'scene Hz min':>12} {'med':>6} {'CPU cores':>9} {'real-time':>9}"
+    results = sessions.sweep(url, counts, seconds, pid)
+    # Below real time: a session lagging at the end, or the median session lagging.
+    below = next(
+        (
+            r["n"]
+            for r in results
+            if r["real_time_sessions"] < r["n"] or r["rtf_median"] < 0.97 or r["scene_hz_median"] < 30
+        ),
+        None,
     )
-    below = None
-    for n in counts:
-        r = asyncio.run(sessions.measure(url, n, seconds, proto, pid))
-        cpu = "–" if r["cpu_cores"] is None else f"{r['cpu_cores']:.2f}"
-        print(
-            f"  {n:>4} {r['rtf_min']:>8.3f} {r['rtf_median']:>8.3f} {r['scene_hz_min']:>12.1f}"
-            f" {r['scene_hz_median']:>6.1f} {cpu:>9} {r['real_time_sessions']:>5}/{n}",
-            flush=True,
-        )
-        # Below real time: a session lagging at the end, or the median session lagging.
-        lagging = r["real_time_sessions"] < n or r["rtf_median"] < 0.97 or r["scene_hz_median"] < 30
-        if below is None and lagging:
-            below = n
-        deadline = time.monotonic() + 10  # let the closed tabs' sessions end before the next count
-        while sessions.get(url + "/api/lab/sessions")["count"] and time.monotonic() < deadline:
-            time.sleep(0.2)
     print(
-        "  live sims drop below real time at "
+        "live sims drop below real time at "
         + (f"{below} sessions" if below else f"none of the counts tried (all real time up to {max(counts)})")
         + "  (goal: >= 20 in real time)"
     )

@@ -147,6 +147,31 @@ def physics_cost() -> float:
     return (time.process_time() - t) / 5.0
 
 
+def sweep(base: str, counts: list[int], seconds: float, pid: int | None) -> list[dict]:
+    """``measure`` at each count in turn, printing a row each; the tabs of one count are
+    closed, and their sessions given 10 s to end, before the next opens."""
+    import viser
+
+    proto = f"viser-v{viser.__version__}"
+    head = f"{'N':>4} {'RTF min':>8} {'RTF med':>8} {'scene Hz min':>12} {'med':>6} {'msgs/s/client':>13} {'KiB/s':>8} {'CPU cores':>9} {'real-time':>9}"
+    print(head)
+    results = []
+    for n in counts:
+        r = asyncio.run(measure(base, n, seconds, proto, pid))
+        cpu = "–" if r["cpu_cores"] is None else f"{r['cpu_cores']:.2f}"
+        print(
+            f"{n:>4} {r['rtf_min']:>8.3f} {r['rtf_median']:>8.3f} {r['scene_hz_min']:>12.1f} "
+            f"{r['scene_hz_median']:>6.1f} {r['client_msgs_per_s']:>13.1f} {r['kib_per_s_total']:>8.0f} "
+            f"{cpu:>9} {r['real_time_sessions']:>5}/{n}",
+            flush=True,
+        )
+        results.append(r)
+        t = time.monotonic()
+        while get(base + "/api/lab/sessions")["count"] and time.monotonic() - t < 10:
+            time.sleep(0.2)
+    return results
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--url", help="a running footlab serve (default: start one on a free port)")
@@ -155,9 +180,6 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=6.0, help="measurement window per count")
     args = ap.parse_args()
     counts = [int(c) for c in args.counts.split(",")]
-    import viser
-
-    proto = f"viser-v{viser.__version__}"
     proc = None
     base, pid = args.url, args.pid
     if base is None:
@@ -186,20 +208,7 @@ def main() -> int:
     try:
         print(f"one session's physics + sampling + frame: {physics_cost() * 1e3:.1f} ms CPU per sim second")
         print(f"server {base}, {os.cpu_count()} cores; window {args.seconds:g} s per count")
-        head = f"{'N':>4} {'RTF min':>8} {'RTF med':>8} {'scene Hz min':>12} {'med':>6} {'msgs/s/client':>13} {'KiB/s':>8} {'CPU cores':>9} {'real-time':>9}"
-        print(head)
-        for n in counts:
-            r = asyncio.run(measure(base, n, args.seconds, proto, pid))
-            cpu = "–" if r["cpu_cores"] is None else f"{r['cpu_cores']:.2f}"
-            print(
-                f"{n:>4} {r['rtf_min']:>8.3f} {r['rtf_median']:>8.3f} {r['scene_hz_min']:>12.1f} "
-                f"{r['scene_hz_median']:>6.1f} {r['client_msgs_per_s']:>13.1f} {r['kib_per_s_total']:>8.0f} "
-                f"{cpu:>9} {r['real_time_sessions']:>5}/{n}",
-                flush=True,
-            )
-            t = time.monotonic()
-            while get(base + "/api/lab/sessions")["count"] and time.monotonic() - t < 10:
-                time.sleep(0.2)
+        sweep(base, counts, args.seconds, pid)
     finally:
         if proc is not None:
             proc.terminate()
