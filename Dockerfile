@@ -12,6 +12,10 @@ COPY static ./static
 RUN pip install --no-cache-dir .
 
 USER footlab
+# numba's cache of the designer's compiled kernels, built now so that a container starts
+# in a second; a directory the footlab user can write (site-packages is root's)
+ENV NUMBA_CACHE_DIR=/home/footlab/.cache/numba
+RUN python -c "from sim.design import prepare; prepare()"
 EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
   CMD python -c "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4).status != 200)"

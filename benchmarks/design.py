@@ -27,7 +27,7 @@ import time  # noqa: E402
 import control  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim.design import design_arrays  # noqa: E402
+from sim.design import design_arrays, prepare  # noqa: E402
 from sim.lqr import cores  # noqa: E402
 from sim.model import integrator_plant  # noqa: E402
 
@@ -90,6 +90,11 @@ def main() -> None:
     )
     a = ap.parse_args()
     args = random_designs(a.n)
+    t = time.perf_counter()
+    prepare()
+    print(
+        f"kernels ready in {time.perf_counter() - t:.1f} s (a compile on the first run after an install, else numba's cache)"
+    )
     bench_batched(args)  # warm-up
     threads = sorted({1, cores()})
     batched = {t: [] for t in threads}  # seconds per design

@@ -12,6 +12,7 @@ import gc
 import json
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -19,7 +20,7 @@ from pydantic import ValidationError
 
 from server.schemas import DesignRequest, design_response, finite, parse_items, validation_message
 from sim.checks import FootlabError
-from sim.design import CASES
+from sim.design import CASES, prepare
 
 CHUNK = 500  # designs per vectorised call in a batch; also the progress-bar step
 
@@ -184,6 +185,12 @@ def _serve(args: argparse.Namespace) -> None:
     from server.lab import LabConfig
 
     app.state.lab_config = LabConfig(port=args.lab_port, max_sessions=args.max_sessions)
+    # The designer's compiled kernels: built on the first start after an install (seconds,
+    # then cached on disk by numba), so that no request waits for a compile.
+    t = time.perf_counter()
+    prepare()
+    if (dt := time.perf_counter() - t) > 1.0:
+        print(f"footlab: compiled the LQR solver in {dt:.0f} s (once per install)", file=sys.stderr)
     # What is loaded now (numpy, scipy, MuJoCo, viser, FastAPI, the app: ~80k objects) lives
     # as long as the process. Frozen, the garbage collector no longer walks it on every full
     # pass: those passes took 35-75 ms, about once a second at 1000 requests/s, and stalled

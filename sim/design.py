@@ -28,6 +28,7 @@ import numpy as np
 
 from sim.checks import DesignError, FootlabError, check_matrix, check_weight
 from sim.lqr import dlqr_batch
+from sim.lqr import prepare as prepare_solver
 from sim.model import common_states, integrator_plant, plant
 from sim.params import BalanceParams
 from sim.structure import Structure, analyse, analyse_batch
@@ -125,6 +126,15 @@ def to_common(case: str, K_native: np.ndarray, feet: int = 2) -> np.ndarray:
             K[..., i, 2 + i] = K_native[..., 0, 2]
         return K
     return nat.share @ K_native @ nat.T
+
+
+def prepare(feet: int = 2) -> None:
+    """Compile, or load from numba's disk cache, the solver kernels every case needs for
+    ``feet`` ankles: seconds on the first run after an install, ~0.1 s after that.
+    ``footlab serve`` calls it before it listens, so no request waits for a compile."""
+    for case in CASES:
+        if case != "robot" and (feet == 2 or case in ANY_FEET):
+            prepare_solver(*weight_shapes(case, feet))
 
 
 def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2, threads: int | None = None):

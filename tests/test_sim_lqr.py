@@ -7,7 +7,7 @@ from mp_reference import dlqr_mp
 
 from sim import DesignError
 from sim.design import design_arrays
-from sim.lqr import dlqr, dlqr_batch, inv_small
+from sim.lqr import dlqr, dlqr_batch
 from sim.model import integrator_plant
 
 
@@ -20,7 +20,7 @@ def test_scalar_integrator_closed_form(q, r):
     assert K[0, 0] == pytest.approx(P / (r + P), rel=1e-12)
 
 
-@pytest.mark.parametrize("n, m", [(1, 1), (2, 1), (3, 1), (3, 2), (4, 2), (5, 3), (6, 2)])
+@pytest.mark.parametrize("n, m", [(1, 1), (2, 1), (3, 1), (3, 2), (4, 2), (5, 3), (6, 2), (2, 3)])
 def test_batch_matches_control_dlqr_on_random_systems(n, m):
     rng = np.random.default_rng(n * 10 + m)
     N = 40
@@ -139,12 +139,6 @@ def test_undetectable_system_is_named():
         DesignError, match=r"\(A, Q\) is not detectable: Q puts no weight on the mode at z = 1"
     ):
         dlqr(A, B, np.diag([1.0, 1.0, 0.0, 0.0]), np.eye(2), ["theta", "theta_dot", "a_left", "a_right"])
-
-
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 5])
-def test_inverse_of_small_stacks(n):
-    W = np.random.default_rng(n).normal(size=(50, n, n)) + 3 * np.eye(n)
-    np.testing.assert_allclose(inv_small(W) @ W, np.broadcast_to(np.eye(n), W.shape), atol=1e-12)
 
 
 def test_ill_conditioned_weights_give_a_checked_answer_or_a_reason():

@@ -1,0 +1,301 @@
+"""The compiled per-item Riccati solver that ``sim.lqr.dlqr_batch`` runs on a stack.
+
+One call solves N problems of n states and m inputs in a loop compiled by numba, each
+item with the three steps of ``sim.lqr``'s docstring: shift, doubling, one Newton step,
+then its gain and relative residual. Why compiled: the same algorithm as batched numpy
+calls is limited by per-call cost (~150 short calls per doubling step, each touching all
+N items, most of them a 4x4 cofactor inverse); compiled, an item costs ~1/3 of that and
+stops as soon as it has converged. n and m are compile-time constants of each kernel
+(``kernel(n)``), so LLVM unrolls the small loops: ~2x faster than shapes read at run time.
+Each item is padded to a square size (zero columns of B and an identity block in R for
+inputs; zero rows and columns of A, B and Q for states, which adds stable modes at z = 0
+that cost nothing), so every product is n x n: one compiled shape of each helper, which
+keeps the compile short, and the padded rows of K come out exactly zero.
+Kernels are cached on disk by numba; the first use of a state size compiles it.
+
+Inverses are Gauss-Jordan with partial pivoting, per item. The loops release the GIL, so
+``dlqr_batch`` runs slices of a large stack on several threads.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+from numba import njit, types
+
+MAX_ITER = 64  # 2^64 Riccati steps: far beyond any stable pole we can represent
+DOUBLING_TOL = 1e-6  # |A_k|_F^2 at which the doubling stops (the Newton step squares it)
+SMITH_TOL = 1e-4  # |F|_F^2 at which the Stein sum stops: ΔP needs few digits (see lqr.py)
+
+
+@njit
+def _mul(X, Y, Z, r):
+    """Z = X Y (r x r)."""
+    for i in range(r):
+        for j in range(r):
+            s = 0.0
+            for p in range(r):
+                s += X[i, p] * Y[p, j]
+            Z[i, j] = s
+
+
+@njit
+def _mul_tn(X, Y, Z, r):
+    """Z = X' Y (r x r)."""
+    for i in range(r):
+        for j in range(r):
+            s = 0.0
+            for p in range(r):
+                s += X[p, i] * Y[p, j]
+            Z[i, j] = s
+
+
+@njit
+def _mul_nt(X, Y, Z, r):
+    """Z = X Y' (r x r)."""
+    for i in range(r):
+        for j in range(r):
+            s = 0.0
+            for p in range(r):
+                s += X[i, p] * Y[j, p]
+            Z[i, j] = s
+
+
+@njit
+def _inv(X, Z, W, r) -> bool:
+    """Z = X^-1 (r x r) by Gauss-Jordan with partial pivoting, W scratch; False if singular."""
+    for i in range(r):
+        for j in range(r):
+            W[i, j] = X[i, j]
+            Z[i, j] = 1.0 if i == j else 0.0
+    for c in range(r):
+        piv = c
+        for i in range(c + 1, r):
+            if abs(W[i, c]) > abs(W[piv, c]):
+                piv = i
+        if not abs(W[piv, c]) > 0.0:  # also catches NaN
+            return False
+        if piv != c:
+            for j in range(r):
+                t = W[c, j]
+                W[c, j] = W[piv, j]
+                W[piv, j] = t
+                t = Z[c, j]
+                Z[c, j] = Z[piv, j]
+                Z[piv, j] = t
+        d = 1.0 / W[c, c]
+        for j in range(r):
+            W[c, j] *= d
+            Z[c, j] *= d
+        for i in range(r):
+            f = W[i, c]
+            if i != c and f != 0.0:
+                for j in range(r):
+                    W[i, j] -= f * W[c, j]
+                    Z[i, j] -= f * Z[c, j]
+    return True
+
+
+@njit
+def _sym(X, r):
+    for i in range(r):
+        for j in range(i + 1, r):
+            v = 0.5 * (X[i, j] + X[j, i])
+            X[i, j] = v
+            X[j, i] = v
+
+
+_RO3, _RO1 = (types.Array(types.float64, d, "C", readonly=True) for d in (3, 1))
+_SIGNATURE = types.void(
+    _RO3, _RO3, _RO3, _RO3, _RO1, types.float64[:, :, ::1], types.float64[:, :, ::1], types.float64[::1]
+)
+_kernels: dict[int, object] = {}
+_lock = threading.Lock()
+
+
+def kernel(n: int):
+    """``solve(A, B, Q, R, alpha, P, K, rel)`` for stacks of s-state, m-input problems, n = max(s, m).
+
+    Inputs A [N, s, s], B [N, s, m], Q [N, s, s], R [N, m, m], alpha [N], all C-contiguous
+    float64; it fills P [N, s, s], K [N, m, s] and rel [N], the relative
+    Riccati residual, which is inf (and K, P NaN) for an item whose iteration broke down or
+    did not converge. Compiled on the first use of n (seconds; the lock keeps it to once per
+    process), loaded from numba's disk cache after that.
+    """
+    with _lock:
+        if n not in _kernels:
+            _kernels[n] = _compile(n)
+        return _kernels[n]
+
+
+def _compile(n: int):
+    @njit(_SIGNATURE, nogil=True, cache=True)
+    def solve(A_in, B_in, Q_in, R_in, alpha, P_out, K_out, rel_out):
+        ns, m = B_in.shape[1], B_in.shape[2]
+        eye = np.eye(n)
+        A, B, Q, R = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        G, H, Ak, P = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        T1, T2, T3, T4 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        Wn, Wi, Y, Ac = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        BtP, M, K = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        for it in range(A_in.shape[0]):
+            a = alpha[it]
+            rel_out[it] = np.inf
+            K_out[it] = np.nan
+            P_out[it] = np.nan
+            for i in range(n):  # this item, padded to n x n
+                for j in range(n):
+                    A[i, j] = A_in[it, i, j] if i < ns and j < ns else 0.0
+                    Q[i, j] = Q_in[it, i, j] if i < ns and j < ns else 0.0
+                    B[i, j] = B_in[it, i, j] if i < ns and j < m else 0.0
+                    R[i, j] = R_in[it, i, j] if i < m and j < m else eye[i, j]
+            # G = B R^-1 B'
+            if not _inv(R, T1, Wn, n):
+                continue
+            _mul(B, T1, T2, n)
+            _mul_nt(T2, B, G, n)
+            _sym(G, n)
+            # 1. the shifted pencil in standard form (sim/lqr.py):
+            # N11 = I - aA, Y = N11^-1, Z1 = Y (A - a), Z2 = Y G,
+            # S^-1 = (N11' + a² Q Z2)^-1, X1 = S^-1 (-Q - a Q Z1), X2 = S^-1 (A' - a - a Q Z2),
+            # A0 = Z1 + a Z2 X1, G0 = Z2 + a Z2 X2, H0 = -X1.
+            if a != 0.0:
+                for i in range(n):
+                    for j in range(n):
+                        T1[i, j] = eye[i, j] - a * A[i, j]
+                        T2[i, j] = A[i, j] - a * eye[i, j]
+                if not _inv(T1, Y, Wn, n):
+                    continue
+                _mul(Y, T2, Ak, n)  # Z1
+                _mul(Y, G, Ac, n)  # Z2
+                _mul(Q, Ac, T3, n)  # Q Z2
+                for i in range(n):
+                    for j in range(n):
+                        T4[i, j] = T1[j, i] + a * a * T3[i, j]
+                if not _inv(T4, Wi, Wn, n):
+                    continue
+                _mul(Q, Ak, T4, n)  # Q Z1
+                for i in range(n):
+                    for j in range(n):
+                        T1[i, j] = -Q[i, j] - a * T4[i, j]
+                        T2[i, j] = A[j, i] - a * eye[i, j] - a * T3[i, j]
+                _mul(Wi, T1, H, n)  # X1
+                _mul(Wi, T2, T3, n)  # X2
+                _mul(Ac, T3, T4, n)
+                _mul(Ac, H, T3, n)
+                for i in range(n):
+                    for j in range(n):
+                        G[i, j] = Ac[i, j] + a * T4[i, j]
+                        Ak[i, j] += a * T3[i, j]
+                        H[i, j] = -H[i, j]
+                _sym(G, n)
+                _sym(H, n)
+            else:
+                Ak[:] = A
+                H[:] = Q
+            # 2. doubling: W = I + GH; H += A' H W^-1 A, G += A W^-1 G A', A <- A W^-1 A
+            ok = False
+            for _ in range(MAX_ITER):
+                _mul(G, H, T4, n)
+                for i in range(n):
+                    T4[i, i] += 1.0
+                if not _inv(T4, Wi, Wn, n):
+                    break
+                _mul(Wi, Ak, T1, n)  # V = W^-1 A
+                _mul(H, T1, T2, n)
+                _mul_tn(Ak, T2, T3, n)  # A' H V
+                _mul(Wi, G, T2, n)
+                _mul(Ak, T2, T4, n)
+                _mul_nt(T4, Ak, T2, n)  # A W^-1 G A'
+                _mul(Ak, T1, T4, n)  # A V
+                s = 0.0
+                for i in range(n):
+                    for j in range(n):
+                        H[i, j] += T3[i, j]
+                        G[i, j] += T2[i, j]
+                        Ak[i, j] = T4[i, j]
+                        s += T4[i, j] * T4[i, j]
+                if not np.isfinite(s):
+                    break
+                if s <= DOUBLING_TOL:
+                    ok = True
+                    break
+            if not ok:
+                continue
+            _sym(H, n)
+            P[:] = H
+            # 3. one Newton-Kleinman step, then the gain and the residual of the result
+            for step in range(2):
+                _mul_tn(B, P, BtP, n)
+                _mul(BtP, B, T1, n)
+                for i in range(n):
+                    for j in range(n):
+                        T1[i, j] += R[i, j]
+                if not _inv(T1, T2, Wn, n):
+                    break
+                _mul(BtP, A, M, n)  # B'PA
+                _mul(T2, M, K, n)
+                if step == 1:
+                    _mul(P, A, T1, n)
+                    _mul_tn(A, T1, T2, n)  # A'PA
+                    _mul_tn(M, K, T3, n)  # (B'PA)' K
+                    r, p = 0.0, 1.0
+                    for i in range(n):
+                        for j in range(n):
+                            r = max(r, abs(T2[i, j] - P[i, j] + Q[i, j] - T3[i, j]))
+                            p = max(p, abs(P[i, j]))
+                    if np.isfinite(r):
+                        rel_out[it] = r / p
+                        K_out[it] = K[:m, :ns]
+                        P_out[it] = P[:ns, :ns]
+                    break
+                # Stein equation ΔP - Ac'ΔP Ac = res, shifted like the pencil:
+                # U = I - a Ac, F = (Ac - a) U^-1, X = (1 - a²) U^-T res U^-1; X += F'XF, F <- F²
+                _mul(B, K, T1, n)
+                for i in range(n):
+                    for j in range(n):
+                        Ac[i, j] = A[i, j] - T1[i, j]
+                _mul(P, Ac, T1, n)
+                _mul_tn(Ac, T1, T2, n)  # Ac'P Ac
+                _mul(R, K, M, n)
+                _mul_tn(K, M, T3, n)  # K'RK
+                for i in range(n):
+                    for j in range(n):
+                        T4[i, j] = T2[i, j] - P[i, j] + Q[i, j] + T3[i, j]  # residual
+                        T1[i, j] = eye[i, j] - a * Ac[i, j]
+                        T2[i, j] = Ac[i, j] - a * eye[i, j]
+                _sym(T4, n)
+                if not _inv(T1, Y, Wn, n):
+                    break
+                _mul(T2, Y, H, n)  # F
+                _mul(T4, Y, T1, n)
+                _mul_tn(Y, T1, G, n)  # X, before its factor
+                c = 1.0 - a * a
+                for i in range(n):
+                    for j in range(n):
+                        G[i, j] *= c
+                conv = False
+                for _ in range(MAX_ITER):
+                    _mul(G, H, T1, n)
+                    _mul_tn(H, T1, T2, n)
+                    _mul(H, H, T1, n)
+                    s = 0.0
+                    for i in range(n):
+                        for j in range(n):
+                            G[i, j] += T2[i, j]
+                            H[i, j] = T1[i, j]
+                            s += T1[i, j] * T1[i, j]
+                    if not np.isfinite(s):
+                        break
+                    if s <= SMITH_TOL:
+                        conv = True
+                        break
+                if not conv:
+                    break
+                _sym(G, n)
+                for i in range(n):
+                    for j in range(n):
+                        P[i, j] += G[i, j]
+
+    return solve
