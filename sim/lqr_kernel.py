@@ -1,19 +1,19 @@
 """The compiled per-item Riccati solver that ``sim.lqr.dlqr_batch`` runs on a stack.
 
-One call solves N problems of n states and m inputs in a loop compiled by numba, each
-item with the three steps of ``sim.lqr``'s docstring: shift, doubling, one Newton step,
-then its gain and relative residual. Why compiled: the same algorithm as batched numpy
-calls is limited by per-call cost (~150 short calls per doubling step, each touching all
-N items, most of them a 4x4 cofactor inverse); compiled, an item costs ~1/3 of that and
-stops as soon as it has converged. n and m are compile-time constants of each kernel
-(``kernel(n)``), so LLVM unrolls the small loops: ~2x faster than shapes read at run time.
-Each item is padded to a square size (zero columns of B and an identity block in R for
-inputs; zero rows and columns of A, B and Q for states, which adds stable modes at z = 0
-that cost nothing), so every product is n x n: one compiled shape of each helper, which
-keeps the compile short, and the padded rows of K come out exactly zero.
-Kernels are cached on disk by numba; the first use of a state size compiles it.
+One call solves N problems in a loop compiled by numba, each item by the three steps of
+``sim.lqr``'s docstring (shift, doubling, one Newton step), then its gain and relative
+residual. Why compiled: the same algorithm as batched numpy calls is held back by per-call
+cost (~150 short calls per doubling step, most of them a 4x4 cofactor inverse); compiled,
+a design costs ~1/3 as much and stops as soon as it has converged.
 
-Inverses are Gauss-Jordan with partial pivoting, per item. The loops release the GIL, so
+Each item is padded to a square size n: zero columns of B and an identity block of R for
+inputs, zero rows and columns of A, B and Q for states (stable modes at z = 0 that cost
+nothing). So every product is n x n, each helper compiles once, and the padded rows of K
+come out exactly zero. n is a compile-time constant of each kernel (``kernel(n)``), so LLVM
+unrolls the small loops: ~2x faster than sizes read at run time. numba caches the kernels
+on disk; the first use of a size after an install compiles it.
+
+Inverses are Gauss-Jordan with partial pivoting. The loops release the GIL, so
 ``dlqr_batch`` runs slices of a large stack on several threads.
 """
 
@@ -26,7 +26,9 @@ from numba import njit, types
 
 MAX_ITER = 64  # 2^64 Riccati steps: far beyond any stable pole we can represent
 DOUBLING_TOL = 1e-6  # |A_k|_F^2 at which the doubling stops (the Newton step squares it)
-SMITH_TOL = 1e-4  # |F|_F^2 at which the Stein sum stops: ΔP needs few digits (see lqr.py)
+# |F|_F^2 at which the Stein sum stops. ΔP is ~1e-6 of P, so it needs few digits: 1e-4
+# instead of 1e-8 moved no gain by more than 1e-12 on 10,000 random designs.
+SMITH_TOL = 1e-4
 
 
 @njit
@@ -156,7 +158,10 @@ def _compile(n: int):
             _mul(B, T1, T2, n)
             _mul_nt(T2, B, G, n)
             _sym(G, n)
-            # 1. the shifted pencil in standard form (sim/lqr.py):
+            # 1. The shift. The pencil L - zM, L = [[A, 0], [-Q, I]], M = [[I, G], [0, A']],
+            # becomes (L - aM) - ẑ(M - aL); left-multiplying it by N^-1, N = [[I - aA, -aG],
+            # [aQ, I - aA']], restores the standard form, with blocks N^-1 [[A - a, G],
+            # [-Q, A' - a]]. N is inverted by n x n blocks (Schur complement):
             # N11 = I - aA, Y = N11^-1, Z1 = Y (A - a), Z2 = Y G,
             # S^-1 = (N11' + a² Q Z2)^-1, X1 = S^-1 (-Q - a Q Z1), X2 = S^-1 (A' - a - a Q Z2),
             # A0 = Z1 + a Z2 X1, G0 = Z2 + a Z2 X2, H0 = -X1.
