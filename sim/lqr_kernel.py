@@ -113,7 +113,7 @@ _SIGNATURE = types.void(
     _RO3, _RO3, _RO3, _RO3, _RO1, types.float64[:, :, ::1], types.float64[:, :, ::1], types.float64[::1]
 )
 _kernels: dict[int, object] = {}
-_lock = threading.Lock()
+_locks: dict[int, threading.Lock] = {}
 
 
 def kernel(n: int):
@@ -122,13 +122,15 @@ def kernel(n: int):
     Inputs A [N, s, s], B [N, s, m], Q [N, s, s], R [N, m, m], alpha [N], all C-contiguous
     float64; it fills P [N, s, s], K [N, m, s] and rel [N], the relative
     Riccati residual, which is inf (and K, P NaN) for an item whose iteration broke down or
-    did not converge. Compiled on the first use of n (seconds; the lock keeps it to once per
-    process), loaded from numba's disk cache after that.
+    did not converge. Compiled on the first use of n (seconds), loaded from numba's disk
+    cache after that. One lock per size: a compile happens once, and blocks only callers
+    that need that size.
     """
-    with _lock:
-        if n not in _kernels:
-            _kernels[n] = _compile(n)
-        return _kernels[n]
+    if n not in _kernels:
+        with _locks.setdefault(n, threading.Lock()):  # dict.setdefault is atomic
+            if n not in _kernels:
+                _kernels[n] = _compile(n)
+    return _kernels[n]
 
 
 def _compile(n: int):
