@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.checks import DesignError
-from sim.lqr_kernel import kernel
+from sim.lqr_kernel import NEWTON_TOL, kernel
 
 _RESIDUAL_TOL = 1e-9  # relative Riccati residual accepted
 _THREAD_MIN = 256  # items per thread below which splitting costs more than it saves (~3 µs each)
@@ -53,10 +53,6 @@ class BatchSolution:
     errors: list[str | None]
 
 
-def _t(x: np.ndarray) -> np.ndarray:
-    return np.swapaxes(x, -1, -2)
-
-
 def inv_lapack(W: np.ndarray) -> np.ndarray:
     """Pivoted-LU inverse of a stack; a singular item becomes NaN instead of failing the stack."""
     try:
@@ -71,13 +67,15 @@ def inv_lapack(W: np.ndarray) -> np.ndarray:
         return out
 
 
-def _gain(A, B, Q, R, P) -> tuple[np.ndarray, np.ndarray]:
-    """K = (R + B'PB)^-1 B'PA and the relative Riccati residual per item."""
-    BtP = _t(B) @ P
+def _gain(A, B, Q, R, P) -> tuple[np.ndarray, float, bool]:
+    """For one problem: K = (R + B'PB)^-1 B'PA, the relative Riccati residual, and whether
+    the residual is small on each state's own scale (the kernel's test for more Newton steps)."""
+    BtP = B.T @ P
     K = inv_lapack(R + BtP @ B) @ (BtP @ A)
-    res = _t(A) @ P @ A - P + Q - _t(BtP @ A) @ K
-    rel = np.max(np.abs(res), axis=(-2, -1)) / np.maximum(1.0, np.max(np.abs(P), axis=(-2, -1)))
-    return K, rel
+    res = A.T @ P @ A - P + Q - (BtP @ A).T @ K
+    rel = float(np.max(np.abs(res)) / max(1.0, np.max(np.abs(P))))
+    d = np.abs(np.diag(P))
+    return K, rel, bool(np.all(res**2 <= NEWTON_TOL**2 * np.outer(d, d)))
 
 
 def prepare(n: int, m: int):
@@ -140,12 +138,14 @@ def dlqr_batch(
     return BatchSolution(K=K, P=P, errors=errors)
 
 
-def _rescue(A, B, Q, R, P0, newton_steps: int = 4):
+def _rescue(A, B, Q, R, P0, newton_steps: int = 8):
     """(P, K, rel) for one problem the doubling could not solve to tolerance, or None.
 
     Candidates: the doubling's own P and scipy's ``solve_discrete_are`` (QZ, balanced);
     each stabilising one is polished by Newton-Kleinman (Hewer) steps, whose Stein
-    equations scipy solves, and accepted only if it passes the same checks."""
+    equations scipy solves, and accepted only if it passes the same checks. Like the
+    kernel, it goes on stepping while the residual is large on some state's own scale (with
+    weights ~20 decades apart, stopping at the first pass left gains 4e-5 off)."""
     from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
     with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -155,22 +155,24 @@ def _rescue(A, B, Q, R, P0, newton_steps: int = 4):
             candidates.append(solve_discrete_are(A, B, Q, R))
         except (ValueError, np.linalg.LinAlgError):
             pass
+        best = None  # the last answer that passed the checks
         for P in candidates:
             if not np.all(np.isfinite(P)):
                 continue
             for _ in range(newton_steps + 1):
-                K, rel = _gain(A[None], B[None], Q[None], R[None], P[None])
-                K, rel = K[0], float(rel[0])
+                K, rel, fine = _gain(A, B, Q, R, P)
                 if not np.all(np.isfinite(K)) or np.max(np.abs(np.linalg.eigvals(A - B @ K))) >= 1:
                     break
                 if rel <= _RESIDUAL_TOL:
-                    return (P + P.T) / 2, K, rel
+                    best = (P + P.T) / 2, K, rel
+                    if fine:
+                        return best
                 try:
                     Ac = A - B @ K
                     P = solve_discrete_lyapunov(Ac.T, Q + K.T @ R @ K)
                 except (ValueError, np.linalg.LinAlgError):
                     break
-    return None
+    return best
 
 
 def dlqr(A, B, Q, R, state_names: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:

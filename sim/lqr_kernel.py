@@ -29,6 +29,11 @@ DOUBLING_TOL = 1e-6  # |A_k|_F^2 at which the doubling stops (the Newton step sq
 # |F|_F^2 at which the Stein sum stops. ΔP is ~1e-6 of P, so it needs few digits: 1e-4
 # instead of 1e-8 moved no gain by more than 1e-12 on 10,000 random designs.
 SMITH_TOL = 1e-4
+NEWTON_STEPS = 4  # at most; one is enough unless the weights span ~20 decades
+# Scaled residual (see _scaled_small) below which no further Newton step is taken. The
+# 10,000 benchmark designs are at <= 1e-14 after one step; designs whose gains were off the
+# 40-digit reference by 1e-6 to 1e-3 were at 1e-8 to 4e-6.
+NEWTON_TOL = 1e-12
 
 
 @njit
@@ -66,7 +71,8 @@ def _mul_nt(X, Y, Z, r):
 
 @njit
 def _inv(X, Z, W, r) -> bool:
-    """Z = X^-1 (r x r) by Gauss-Jordan with partial pivoting, W scratch; False if singular."""
+    """Z = X^-1 (r x r) by Gauss-Jordan with partial pivoting, W scratch (may be X itself);
+    False if singular."""
     for i in range(r):
         for j in range(r):
             W[i, j] = X[i, j]
@@ -106,6 +112,70 @@ def _sym(X, r):
             v = 0.5 * (X[i, j] + X[j, i])
             X[i, j] = v
             X[j, i] = v
+
+
+@njit(inline="always")
+def _gain(A, B, R, P, K, M, W1, W2, r) -> bool:
+    """K = (R + B'PB)^-1 B'PA and M = B'PA; W1, W2 scratch. False if R + B'PB is singular."""
+    _mul_tn(B, P, W1, r)
+    _mul(W1, A, M, r)
+    _mul(W1, B, W2, r)
+    for i in range(r):
+        for j in range(r):
+            W2[i, j] += R[i, j]
+    if not _inv(W2, W1, W2, r):
+        return False
+    _mul(W1, M, K, r)
+    return True
+
+
+@njit(inline="always")
+def _stein(Ac, res, a, X, F, W1, W2, Y, W3, r) -> bool:
+    """X solving X - Ac'X Ac = res, by Smith's doubling shifted like the pencil:
+    U = I - a Ac, F = (Ac - a) U^-1, X = (1 - a²) U^-T res U^-1, then X += F'XF, F <- F²
+    (the shift leaves the solution unchanged). False if it broke down."""
+    for i in range(r):
+        for j in range(r):
+            e = 1.0 if i == j else 0.0
+            W1[i, j] = e - a * Ac[i, j]
+            W2[i, j] = Ac[i, j] - a * e
+    if not _inv(W1, Y, W3, r):
+        return False
+    _mul(W2, Y, F, r)
+    _mul(res, Y, W1, r)
+    _mul_tn(Y, W1, X, r)
+    c = 1.0 - a * a
+    for i in range(r):
+        for j in range(r):
+            X[i, j] *= c
+    for _ in range(MAX_ITER):
+        _mul(X, F, W1, r)
+        _mul_tn(F, W1, W2, r)
+        _mul(F, F, W1, r)
+        s = 0.0
+        for i in range(r):
+            for j in range(r):
+                X[i, j] += W2[i, j]
+                F[i, j] = W1[i, j]
+                s += W1[i, j] * W1[i, j]
+        if not np.isfinite(s):
+            return False
+        if s <= SMITH_TOL:
+            _sym(X, r)
+            return True
+    return False
+
+
+@njit
+def _scaled_small(E, P, r, tol) -> bool:
+    """|E_ij| <= tol sqrt(P_ii P_jj) over the first r states: E small on the scale of each
+    state, however differently the weights scale them (P is positive definite). Squared,
+    so it costs no square root or division."""
+    for i in range(r):
+        for j in range(r):
+            if E[i, j] * E[i, j] > tol * tol * abs(P[i, i] * P[j, j]):
+                return False
+    return True
 
 
 _RO3, _RO1 = (types.Array(types.float64, d, "C", readonly=True) for d in (3, 1))
@@ -232,77 +302,51 @@ def _compile(n: int):
                 continue
             _sym(H, n)
             P[:] = H
-            # 3. one Newton-Kleinman step, then the gain and the residual of the result
-            for step in range(2):
-                _mul_tn(B, P, BtP, n)
-                _mul(BtP, B, T1, n)
-                for i in range(n):
-                    for j in range(n):
-                        T1[i, j] += R[i, j]
-                if not _inv(T1, T2, Wn, n):
-                    break
-                _mul(BtP, A, M, n)  # B'PA
-                _mul(T2, M, K, n)
-                if step == 1:
+            # 3. Newton-Kleinman steps on the original equation, the first always (the
+            # doubling stopped at ~1e-6); more only while the Riccati residual, scaled by
+            # P's diagonal, says P is still off: never on the paper's family of designs, on
+            # some with weights ~20 decades apart, where the shifted pencil is ill-conditioned.
+            steps, ok = 0, False
+            while _gain(A, B, R, P, K, M, BtP, T1, n):
+                if steps:  # the residual A'PA - P + Q - (B'PA)'K of this P
                     _mul(P, A, T1, n)
-                    _mul_tn(A, T1, T2, n)  # A'PA
-                    _mul_tn(M, K, T3, n)  # (B'PA)' K
-                    r, p = 0.0, 1.0
+                    _mul_tn(A, T1, T2, n)
+                    _mul_tn(M, K, T3, n)
                     for i in range(n):
                         for j in range(n):
-                            r = max(r, abs(T2[i, j] - P[i, j] + Q[i, j] - T3[i, j]))
-                            p = max(p, abs(P[i, j]))
-                    if np.isfinite(r):
-                        rel_out[it] = r / p
-                        K_out[it] = K[:m, :ns]
-                        P_out[it] = P[:ns, :ns]
-                    break
-                # Stein equation ΔP - Ac'ΔP Ac = res, shifted like the pencil:
-                # U = I - a Ac, F = (Ac - a) U^-1, X = (1 - a²) U^-T res U^-1; X += F'XF, F <- F²
+                            T4[i, j] = T2[i, j] - P[i, j] + Q[i, j] - T3[i, j]
+                    if steps == NEWTON_STEPS or _scaled_small(T4, P, ns, NEWTON_TOL):
+                        ok = True
+                        break
+                # the step: ΔP - Ac'ΔP Ac = the residual in Lyapunov form, Ac = A - BK
                 _mul(B, K, T1, n)
                 for i in range(n):
                     for j in range(n):
                         Ac[i, j] = A[i, j] - T1[i, j]
                 _mul(P, Ac, T1, n)
                 _mul_tn(Ac, T1, T2, n)  # Ac'P Ac
-                _mul(R, K, M, n)
-                _mul_tn(K, M, T3, n)  # K'RK
+                _mul(R, K, T1, n)
+                _mul_tn(K, T1, T3, n)  # K'RK
                 for i in range(n):
                     for j in range(n):
-                        T4[i, j] = T2[i, j] - P[i, j] + Q[i, j] + T3[i, j]  # residual
-                        T1[i, j] = eye[i, j] - a * Ac[i, j]
-                        T2[i, j] = Ac[i, j] - a * eye[i, j]
+                        T4[i, j] = T2[i, j] - P[i, j] + Q[i, j] + T3[i, j]
                 _sym(T4, n)
-                if not _inv(T1, Y, Wn, n):
+                if not _stein(Ac, T4, a, G, H, T1, T2, Y, Wn, n):
                     break
-                _mul(T2, Y, H, n)  # F
-                _mul(T4, Y, T1, n)
-                _mul_tn(Y, T1, G, n)  # X, before its factor
-                c = 1.0 - a * a
-                for i in range(n):
-                    for j in range(n):
-                        G[i, j] *= c
-                conv = False
-                for _ in range(MAX_ITER):
-                    _mul(G, H, T1, n)
-                    _mul_tn(H, T1, T2, n)
-                    _mul(H, H, T1, n)
-                    s = 0.0
-                    for i in range(n):
-                        for j in range(n):
-                            G[i, j] += T2[i, j]
-                            H[i, j] = T1[i, j]
-                            s += T1[i, j] * T1[i, j]
-                    if not np.isfinite(s):
-                        break
-                    if s <= SMITH_TOL:
-                        conv = True
-                        break
-                if not conv:
-                    break
-                _sym(G, n)
                 for i in range(n):
                     for j in range(n):
                         P[i, j] += G[i, j]
+                steps += 1
+            if not ok:
+                continue
+            r, p = 0.0, 1.0
+            for i in range(n):
+                for j in range(n):
+                    r = max(r, abs(T4[i, j]))
+                    p = max(p, abs(P[i, j]))
+            if np.isfinite(r):
+                rel_out[it] = r / p
+                K_out[it] = K[:m, :ns]
+                P_out[it] = P[:ns, :ns]
 
     return solve

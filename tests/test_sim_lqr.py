@@ -105,6 +105,22 @@ def test_batch_is_more_accurate_than_control_dlqr_at_the_paper_defaults():
     assert ours < theirs, f"control.dlqr ({theirs:.2g}) beat the batched designer ({ours:.2g})"
 
 
+def test_weights_twenty_decades_apart_still_match_the_40_digit_reference():
+    # Q and R entries from 3e-12 to 3e10: the shifted pencil is ill-conditioned and one
+    # Newton step left the gains 8e-4 (of |K|) off, with a Riccati residual (5.6e-11 of |P|)
+    # that passed the check. The residual scaled by P's diagonal (4e-6) calls for more steps.
+    A, B = integrator_plant(34.29, 52.39, 9.81, 0.001, np.eye(2))
+    Q = np.diag([4.136e-09, 2.776e-12, 2.506e10, 4.634e-04])
+    R = np.diag([4.706e-12, 5.056e-12])
+    K, _, errors = design_arrays("coupled", 34.29, 52.39, 9.81, 0.001, Q[None], R[None])
+    assert errors == [None]
+    K = K[0]
+    assert np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1
+    Km = dlqr_mp(A, B, Q, R, K, iters=12)
+    err = np.max(np.abs(K - Km)) / np.max(np.abs(Km))
+    assert err < 1e-10, f"gains off the 40-digit reference by {err:.2g} of |K|"
+
+
 def test_one_bad_item_does_not_spoil_the_batch():
     ml, inertia, g, ts, Q, R = _paper_family(5, seed=3)
     Q[2] = 0.0  # integrators unweighted: (A, Q) not detectable
