@@ -12,10 +12,12 @@ COPY static ./static
 RUN pip install --no-cache-dir .
 
 USER footlab
-# numba's cache of the designer's compiled kernels, built now so that a container starts
-# in a second; a directory the footlab user can write (site-packages is root's)
-ENV NUMBA_CACHE_DIR=/home/footlab/.cache/numba
-RUN python -c "from sim.design import prepare; prepare()"
+# The designer's compiled kernels (numba), built now for every foot count so that a
+# container starts in a second: cached where the footlab user can write (site-packages is
+# root's), and for a generic x86-64 CPU, so the cache is valid on whatever machine runs
+# the image (numba keys it by CPU; the kernels measured no slower compiled this way).
+ENV NUMBA_CACHE_DIR=/home/footlab/.cache/numba NUMBA_CPU_NAME=generic
+RUN python -c "from sim.design import MAX_FEET, prepare; prepare(range(1, MAX_FEET + 1))"
 EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
   CMD python -c "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4).status != 200)"

@@ -109,9 +109,9 @@ def design_one(req: DesignRequest) -> Design:
     return d
 
 
-# Designs per coalesced solve (~3 ms of CPU in a worker thread). Below dlqr_batch's threshold
-# for cofactor inverses (64 items), so a design comes out the same, to the last bit, whatever
-# arrived with it (tests/test_load_coalesce.py).
+# Designs per coalesced solve (~2.6 ms of CPU in a worker thread). The solver's kernel solves
+# every item on its own, so a design comes out the same, to the last bit, whatever arrived
+# with it (tests/test_load_coalesce.py).
 COALESCE_MAX = 32
 
 

@@ -12,6 +12,7 @@ import gc
 import json
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, TextIO
@@ -20,7 +21,7 @@ from pydantic import ValidationError
 
 from server.schemas import DesignRequest, design_response, finite, parse_items, validation_message
 from sim.checks import FootlabError
-from sim.design import CASES, prepare
+from sim.design import CASES, MAX_FEET, prepare
 
 CHUNK = 500  # designs per vectorised call in a batch; also the progress-bar step
 
@@ -178,6 +179,15 @@ def _design(args: argparse.Namespace) -> dict:
     return {"results": results}
 
 
+def _prepare_timed(what: str, feet: list[int]) -> None:
+    t = time.perf_counter()
+    prepare(feet)
+    if (dt := time.perf_counter() - t) > 1.0:  # a compile, not numba's cache
+        print(
+            f"footlab: compiled the LQR solver for {what} in {dt:.0f} s (once per install)", file=sys.stderr
+        )
+
+
 def _serve(args: argparse.Namespace) -> None:
     import uvicorn
 
@@ -185,12 +195,14 @@ def _serve(args: argparse.Namespace) -> None:
     from server.lab import LabConfig
 
     app.state.lab_config = LabConfig(port=args.lab_port, max_sessions=args.max_sessions)
-    # The designer's compiled kernels: built on the first start after an install (seconds,
-    # then cached on disk by numba), so that no request waits for a compile.
-    t = time.perf_counter()
-    prepare()
-    if (dt := time.perf_counter() - t) > 1.0:
-        print(f"footlab: compiled the LQR solver in {dt:.0f} s (once per install)", file=sys.stderr)
+    # The designer's compiled kernels, built on the first start after an install and cached
+    # on disk by numba after that: the two-foot cases' before listening, the other foot
+    # counts' (feet 1-8, ~30 s the first time) in the background, so no request waits.
+    _prepare_timed("the two-foot cases", [2])
+    others = [f for f in range(1, MAX_FEET + 1) if f != 2]
+    threading.Thread(
+        target=_prepare_timed, args=(f"1-{MAX_FEET} feet", others), name="footlab-compile", daemon=True
+    ).start()
     # What is loaded now (numpy, scipy, MuJoCo, viser, FastAPI, the app: ~80k objects) lives
     # as long as the process. Frozen, the garbage collector no longer walks it on every full
     # pass: those passes took 35-75 ms, about once a second at 1000 requests/s, and stalled

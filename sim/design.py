@@ -22,6 +22,7 @@ map z = T x of the common state, so u = -K_n z = -(K_n T) x.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -128,13 +129,14 @@ def to_common(case: str, K_native: np.ndarray, feet: int = 2) -> np.ndarray:
     return nat.share @ K_native @ nat.T
 
 
-def prepare(feet: int = 2) -> None:
+def prepare(feet: Iterable[int] = (2,)) -> None:
     """Compile, or load from numba's disk cache, the solver kernels every case needs for
-    ``feet`` ankles: seconds on the first run after an install, ~0.1 s after that.
-    ``footlab serve`` calls it before it listens, so no request waits for a compile."""
-    for case in CASES:
-        if case != "robot" and (feet == 2 or case in ANY_FEET):
-            prepare_solver(*weight_shapes(case, feet))
+    each count of ``feet``: seconds per size on the first run after an install, ~0.1 s after
+    that. ``footlab serve`` calls it at start, so no request waits for a compile."""
+    for f in feet:
+        for case in CASES:
+            if case != "robot" and (f == 2 or case in ANY_FEET):
+                prepare_solver(*weight_shapes(case, f))
 
 
 def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2, threads: int | None = None):

@@ -12,14 +12,18 @@ small linear solve per iteration. A stack of N problems is one call of a compile
    land at ≈ (c - s)/(c + s), well inside the disc, and it needs 5-10. (It is the
    discrete form of the Cayley transform that SDA uses for continuous-time equations.)
 2. The doubling on the shifted pencil, to ~1e-6.
-3. One Newton-Kleinman (Hewer) step, whose Stein equation is solved by the same shifted
-   doubling (Smith's method). Newton converges quadratically and works on the residual of
-   the original equation, so this restores what the shift loses: the answer is more
-   accurate than the plain doubling run to convergence.
+3. Newton-Kleinman (Hewer) steps, whose Stein equations are solved by the same shifted
+   doubling (Smith's method): one, or up to four while the residual is large on some
+   state's own scale. Newton converges quadratically and works on the residual of the
+   original equation, so this restores what the shift loses: the answer is more accurate
+   than the plain doubling run to convergence.
 
-Its answers are checked (Riccati residual, closed-loop stability); an item that fails is
-solved again without the shift, then by scipy's QZ solver; a problem nothing can solve is
-diagnosed with the PBH test and reported with a message, never returned as garbage.
+Its answers are checked: the doubling must converge (A_k -> 0, which happens only if its
+limit is the stabilising solution), so must each Stein sum (only if that closed loop is
+stable), and the Riccati residual must be small. An item that fails is solved again
+without the shift, then by scipy's QZ solver, whose answers must also have a stable closed
+loop; a problem nothing can solve is diagnosed with the PBH test and reported with a
+message, never returned as garbage.
 """
 
 from __future__ import annotations
@@ -110,10 +114,12 @@ def dlqr_batch(
     if parts == 1:
         P, K, rel = _solve(A, B, Q, R, alpha)
     else:
-        if parts not in _pools:
-            _pools[parts] = ThreadPoolExecutor(parts, thread_name_prefix="dlqr")
+        # setdefault: two callers racing keep one pool (a pool starts no thread until used)
+        pool = _pools.get(parts) or _pools.setdefault(
+            parts, ThreadPoolExecutor(parts, thread_name_prefix="dlqr")
+        )
         cuts = np.array_split(np.arange(N), parts)
-        pieces = _pools[parts].map(lambda i: _solve(A[i], B[i], Q[i], R[i], alpha[i]), cuts)
+        pieces = pool.map(lambda i: _solve(A[i], B[i], Q[i], R[i], alpha[i]), cuts)
         P, K, rel = (np.concatenate(x) for x in zip(*pieces))
     ok = np.isfinite(K).all(axis=(-2, -1)) & (rel <= _RESIDUAL_TOL)
     redo = np.flatnonzero(~ok)

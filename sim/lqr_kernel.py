@@ -1,7 +1,7 @@
 """The compiled per-item Riccati solver that ``sim.lqr.dlqr_batch`` runs on a stack.
 
 One call solves N problems in a loop compiled by numba, each item by the three steps of
-``sim.lqr``'s docstring (shift, doubling, one Newton step), then its gain and relative
+``sim.lqr``'s docstring (shift, doubling, Newton steps), then its gain and relative
 residual. Why compiled: the same algorithm as batched numpy calls is held back by per-call
 cost (~150 short calls per doubling step, most of them a 4x4 cofactor inverse); compiled,
 a design costs ~1/3 as much and stops as soon as it has converged.
@@ -20,6 +20,7 @@ Inverses are Gauss-Jordan with partial pivoting. The loops release the GIL, so
 from __future__ import annotations
 
 import threading
+import warnings
 
 import numpy as np
 from numba import njit, types
@@ -173,7 +174,7 @@ def _scaled_small(E, P, r, tol) -> bool:
     so it costs no square root or division."""
     for i in range(r):
         for j in range(r):
-            if E[i, j] * E[i, j] > tol * tol * abs(P[i, i] * P[j, j]):
+            if not E[i, j] * E[i, j] <= tol * tol * abs(P[i, i] * P[j, j]):  # NaN: not small
                 return False
     return True
 
@@ -193,8 +194,8 @@ def kernel(n: int):
     float64; it fills P [N, s, s], K [N, m, s] and rel [N], the relative
     Riccati residual, which is inf (and K, P NaN) for an item whose iteration broke down or
     did not converge. Compiled on the first use of n (seconds), loaded from numba's disk
-    cache after that. One lock per size: a compile happens once, and blocks only callers
-    that need that size.
+    cache after that. One lock per size: a size compiles once, and callers of sizes already
+    built never wait for it (numba's own lock still runs two compiles one after the other).
     """
     if n not in _kernels:
         with _locks.setdefault(n, threading.Lock()):  # dict.setdefault is atomic
@@ -204,7 +205,6 @@ def kernel(n: int):
 
 
 def _compile(n: int):
-    @njit(_SIGNATURE, nogil=True, cache=True)
     def solve(A_in, B_in, Q_in, R_in, alpha, P_out, K_out, rel_out):
         ns, m = B_in.shape[1], B_in.shape[2]
         eye = np.eye(n)
@@ -212,7 +212,7 @@ def _compile(n: int):
         G, H, Ak, P = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
         T1, T2, T3, T4 = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
         Wn, Wi, Y, Ac = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-        BtP, M, K = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        W, M, K = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
         for it in range(A_in.shape[0]):
             a = alpha[it]
             rel_out[it] = np.inf
@@ -307,7 +307,7 @@ def _compile(n: int):
             # P's diagonal, says P is still off: never on the paper's family of designs, on
             # some with weights ~20 decades apart, where the shifted pencil is ill-conditioned.
             steps, ok = 0, False
-            while _gain(A, B, R, P, K, M, BtP, T1, n):
+            while _gain(A, B, R, P, K, M, W, T1, n):
                 if steps:  # the residual A'PA - P + Q - (B'PA)'K of this P
                     _mul(P, A, T1, n)
                     _mul_tn(A, T1, T2, n)
@@ -339,14 +339,26 @@ def _compile(n: int):
                 steps += 1
             if not ok:
                 continue
-            r, p = 0.0, 1.0
+            r, p, total = 0.0, 1.0, 0.0
             for i in range(n):
                 for j in range(n):
                     r = max(r, abs(T4[i, j]))
                     p = max(p, abs(P[i, j]))
-            if np.isfinite(r):
+                    total += T4[i, j] + P[i, j] + K[i, j]
+            if np.isfinite(total):  # max() would skip a NaN
                 rel_out[it] = r / p
                 K_out[it] = K[:m, :ns]
                 P_out[it] = P[:ns, :ns]
 
-    return solve
+    try:
+        return njit(_SIGNATURE, nogil=True, cache=True)(solve)
+    except RuntimeError as e:  # nowhere writable to cache (read-only install and home)
+        if "cannot cache" not in str(e):
+            raise
+        warnings.warn(
+            f"{e}; the LQR kernel is compiled for this process only (set NUMBA_CACHE_DIR to a "
+            "writable directory to keep it)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return njit(_SIGNATURE, nogil=True)(solve)

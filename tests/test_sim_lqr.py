@@ -1,5 +1,8 @@
 """The batched LQR solver against closed forms, python-control and a 40-digit reference."""
 
+import subprocess
+import sys
+
 import control
 import numpy as np
 import pytest
@@ -193,3 +196,25 @@ def test_nearly_unstabilisable_input_is_solved_or_refused_clearly():
         else:
             assert "not stabilisable" in sol.errors[0] or "Riccati" in sol.errors[0]
     assert "not stabilisable" in sol.errors[0], "eps = 0: a_right is unreachable and sits at z = 1"
+
+
+def test_kernel_is_compiled_for_the_process_when_nothing_can_hold_its_cache():
+    # A read-only install and a read-only home: numba finds nowhere to cache. The kernel is
+    # then compiled for the process alone, with a warning that says what to set.
+    code = """
+import warnings
+import numba.core.caching
+numba.core.caching.CacheImpl._locator_classes = []  # as if no directory were writable
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    from sim.lqr import dlqr
+    K, P = dlqr([[1.0]], [[1.0]], [[1.0]], [[1.0]])
+print(float(K[0, 0]), float(P[0, 0]), any("NUMBA_CACHE_DIR" in str(w.message) for w in caught))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    K, P, warned = r.stdout.split()
+    golden = (1 + 5**0.5) / 2  # x+ = x + u, q = r = 1: P² - P - 1 = 0, K = P / (1 + P)
+    assert float(P) == pytest.approx(golden, rel=1e-12)
+    assert float(K) == pytest.approx(golden / (1 + golden), rel=1e-12)
+    assert warned == "True"
