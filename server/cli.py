@@ -201,7 +201,7 @@ def _serve(args: argparse.Namespace) -> None:
     _prepare_timed("the two-foot cases", [2])
     others = [f for f in range(1, MAX_FEET + 1) if f != 2]
     threading.Thread(
-        target=_prepare_timed, args=(f"1-{MAX_FEET} feet", others), name="footlab-compile", daemon=True
+        target=_prepare_timed, args=(f"1 and 3-{MAX_FEET} feet", others), name="footlab-compile", daemon=True
     ).start()
     # What is loaded now (numpy, scipy, MuJoCo, viser, FastAPI, the app: ~80k objects) lives
     # as long as the process. Frozen, the garbage collector no longer walks it on every full
