@@ -4,7 +4,7 @@ One call solves N problems in a loop compiled by numba, each item by the three s
 ``sim.lqr``'s docstring (shift, doubling, Newton steps), then its gain and relative
 residual. Why compiled: the same algorithm as batched numpy calls is held back by per-call
 cost (~150 short calls per doubling step, most of them a 4x4 cofactor inverse); compiled,
-a design costs ~1/3 as much and stops as soon as it has converged.
+a design costs ~0.4 as much and stops as soon as it has converged.
 
 Each item is padded to a square size n: zero columns of B and an identity block of R for
 inputs, zero rows and columns of A, B and Q for states (stable modes at z = 0 that cost
