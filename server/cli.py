@@ -11,6 +11,7 @@ import argparse
 import gc
 import json
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -179,10 +180,31 @@ def _design(args: argparse.Namespace) -> dict:
     return {"results": results}
 
 
-def _prepare_timed(what: str, feet: list[int]) -> None:
+def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
+    """Build the designer's kernels for ``feet`` (``sim.design.prepare``), saying so if it
+    took a compile. ``child``: in a child process, which fills numba's disk cache and exits;
+    this process then loads a size on its first use (~0.1 s) instead of keeping every size
+    in memory (~15 MiB each) and the GIL for the compile."""
     t = time.perf_counter()
-    prepare(feet)
-    if (dt := time.perf_counter() - t) > 1.0:  # a compile, not numba's cache
+    if child:
+        import sim
+
+        root = str(Path(sim.__file__).resolve().parent.parent)  # the same copy of sim
+        path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
+        code = f"from sim.design import prepare; prepare({feet!r})"
+        r = subprocess.run(
+            [sys.executable, "-c", code],
+            env={**os.environ, "PYTHONPATH": path},
+            capture_output=True,
+            text=True,
+        )
+        if r.returncode:
+            last = (r.stderr.strip().splitlines() or ["?"])[-1]
+            print(f"footlab: could not build the LQR solver for {what} ({last})", file=sys.stderr)
+            return
+    else:
+        prepare(feet)
+    if (dt := time.perf_counter() - t) > 2.0:  # a compile, not numba's cache
         print(
             f"footlab: compiled the LQR solver for {what} in {dt:.0f} s (once per install)", file=sys.stderr
         )
@@ -196,12 +218,16 @@ def _serve(args: argparse.Namespace) -> None:
 
     app.state.lab_config = LabConfig(port=args.lab_port, max_sessions=args.max_sessions)
     # The designer's compiled kernels, built on the first start after an install and cached
-    # on disk by numba after that: the two-foot cases' before listening, the other foot
-    # counts' (feet 1-8, ~30 s the first time) in the background, so no request waits.
+    # on disk by numba after that, so that no request waits for a compile: the two-foot
+    # cases' here before listening, the other foot counts' (~25 s the first time) by a
+    # child process in the background.
     _prepare_timed("the two-foot cases", [2])
     others = [f for f in range(1, MAX_FEET + 1) if f != 2]
     threading.Thread(
-        target=_prepare_timed, args=(f"1 and 3-{MAX_FEET} feet", others), name="footlab-compile", daemon=True
+        target=_prepare_timed,
+        args=(f"1 and 3-{MAX_FEET} feet", others, True),
+        name="footlab-compile",
+        daemon=True,
     ).start()
     # What is loaded now (numpy, scipy, MuJoCo, viser, FastAPI, the app: ~80k objects) lives
     # as long as the process. Frozen, the garbage collector no longer walks it on every full
