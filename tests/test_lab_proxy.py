@@ -320,7 +320,7 @@ def test_connect_disconnect_cycles_leak_no_sessions_views_or_threads():
         asyncio.run(cycles(4))  # warm up: viser's thread pool, uvicorn's workers
         assert wait_for(idle, 10)
         rss, threads = [rss_mib()], [threading.active_count()]
-        for _ in range(2):  # 100 cycles in two halves: pools and memory may settle, not trend
+        for _ in range(3):  # 150 cycles in thirds: pools and memory may settle, not trend
             asyncio.run(cycles(50))
             assert wait_for(lambda: idle() and not lab.views, 10), (
                 f"leaked: {lab.registry.sids()} sessions, {len(lab.views)} views, building {lab._building}"
@@ -331,7 +331,11 @@ def test_connect_disconnect_cycles_leak_no_sessions_views_or_threads():
         # Thread pools (viser's, uvicorn's) may grow to their size in the first half; a leak
         # would add a thread per session (50 here), not the odd pool worker.
         assert wait_for(lambda: threading.active_count() <= threads[1] + 2, 5), f"threads grow: {threads}"
-        assert rss[2] - rss[1] < 16, f"memory grows with sessions opened and closed: RSS {rss} MiB"
+        # After the first third, 100 sessions may add at most 40 MiB: 0.4 MiB each, a ninth of
+        # what a live session holds (3.6 MiB). Without a leak RSS drifts by ~0.08 MiB per
+        # session (over 500: the same before and after numba came in, cause not found) and
+        # jumps by up to 17 MiB between thirds.
+        assert rss[3] - rss[1] < 40, f"memory grows with sessions opened and closed: RSS {rss} MiB"
 
 
 def rss_mib() -> float:
