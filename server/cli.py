@@ -184,7 +184,7 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
     """Build the designer's kernels for ``feet`` (``sim.design.prepare``), saying so if it
     took a compile. ``child``: in a child process, which fills numba's disk cache and exits;
     this process then loads a size on its first use (~0.1 s) instead of keeping every size
-    in memory (~15 MiB each) and the GIL for the compile."""
+    in memory (~4 MiB each) and holding the GIL and the compiler's memory meanwhile."""
     t = time.perf_counter()
     if child:
         import sim
@@ -219,7 +219,7 @@ def _serve(args: argparse.Namespace) -> None:
     app.state.lab_config = LabConfig(port=args.lab_port, max_sessions=args.max_sessions)
     # The designer's compiled kernels, built on the first start after an install and cached
     # on disk by numba after that, so that no request waits for a compile: the two-foot
-    # cases' here before listening, the other foot counts' (~25 s the first time) by a
+    # cases' here before listening, the other foot counts' (~30 s the first time) by a
     # child process in the background.
     _prepare_timed("the two-foot cases", [2])
     others = [f for f in range(1, MAX_FEET + 1) if f != 2]

@@ -57,25 +57,14 @@ class BatchSolution:
     errors: list[str | None]
 
 
-def inv_lapack(W: np.ndarray) -> np.ndarray:
-    """Pivoted-LU inverse of a stack; a singular item becomes NaN instead of failing the stack."""
-    try:
-        return np.linalg.inv(W)
-    except np.linalg.LinAlgError:
-        out = np.full_like(W, np.nan)
-        for i, w in enumerate(W):
-            try:
-                out[i] = np.linalg.inv(w)
-            except np.linalg.LinAlgError:
-                pass
-        return out
-
-
 def _gain(A, B, Q, R, P) -> tuple[np.ndarray, float, bool]:
     """For one problem: K = (R + B'PB)^-1 B'PA, the relative Riccati residual, and whether
     the residual is small on each state's own scale (the kernel's test for more Newton steps)."""
     BtP = B.T @ P
-    K = inv_lapack(R + BtP @ B) @ (BtP @ A)
+    try:
+        K = np.linalg.solve(R + BtP @ B, BtP @ A)
+    except np.linalg.LinAlgError:  # singular: no gain, the checks below refuse it
+        K = np.full((B.shape[1], A.shape[0]), np.nan)
     res = A.T @ P @ A - P + Q - (BtP @ A).T @ K
     rel = float(np.max(np.abs(res)) / max(1.0, np.max(np.abs(P))))
     d = np.abs(np.diag(P))
