@@ -7,7 +7,7 @@ never run on the event loop, which also relays the lab's WebSockets: sync ``def`
 whose designs are coalesced (``Coalescer``): what arrives together is solved together, in
 one vectorised call in one worker thread. As a sync ``def`` each request hopped to a thread
 of its own and was solved alone: 2.1 ms of server CPU per request and p99 120 ms at 32
-clients, against ~0.7 ms and 37 ms now (benchmarks/load.py; limiting the thread pool to 1-4
+clients, against ~0.65 ms and 32 ms now (benchmarks/load.py; limiting the thread pool to 1-4
 threads instead did not help).
 """
 

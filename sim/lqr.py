@@ -77,7 +77,7 @@ def prepare(n: int, m: int):
 
 
 def _solve(A, B, Q, R, alpha) -> tuple[np.ndarray, ...]:
-    """(P, K, rel) of one stack by the compiled kernel (shift, doubling, Newton step, checks)."""
+    """(P, K, rel) of one stack by the compiled kernel (shift, doubling, Newton steps, checks)."""
     (N, n, _), m = A.shape, B.shape[-1]
     P, K, rel = np.empty((N, n, n)), np.empty((N, m, n)), np.empty(N)
     prepare(n, m)(*(np.ascontiguousarray(x) for x in (A, B, Q, R, alpha)), P, K, rel)
