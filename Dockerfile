@@ -4,7 +4,7 @@ FROM python:3.11-slim
 
 RUN useradd --create-home --uid 10001 footlab
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md __init__.py ./
 COPY sim ./sim
 COPY server ./server
 COPY static ./static
@@ -17,7 +17,7 @@ USER footlab
 # root's), and for a generic x86-64 CPU, so the cache is valid on whatever machine runs
 # the image (numba keys it by CPU; the kernels measured no slower compiled this way).
 ENV NUMBA_CACHE_DIR=/home/footlab/.cache/numba NUMBA_CPU_NAME=generic
-RUN python -c "from sim.design import MAX_FEET, prepare; prepare(range(1, MAX_FEET + 1))"
+RUN python -c "from footlab.sim.design import MAX_FEET, prepare; prepare(range(1, MAX_FEET + 1))"
 EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
   CMD python -c "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4).status != 200)"

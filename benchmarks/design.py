@@ -27,9 +27,9 @@ import time  # noqa: E402
 import control  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim.design import design_arrays, prepare  # noqa: E402
-from sim.lqr import cores  # noqa: E402
-from sim.model import integrator_plant  # noqa: E402
+from footlab.sim.design import design_arrays, prepare  # noqa: E402
+from footlab.sim.lqr import cores  # noqa: E402
+from footlab.sim.model import integrator_plant  # noqa: E402
 
 
 def random_designs(n: int, seed: int = 0):
@@ -68,7 +68,7 @@ def bench_simulate(repeats: int) -> list[float]:
         warnings.simplefilter("ignore")  # starlette's httpx/httpx2 notice
         from fastapi.testclient import TestClient
 
-    from server.app import create_app
+    from footlab.server.app import create_app
 
     body = {"case": "coupled", "engine": "linear", "duration": 10.0, "offsets": [0.0, -0.5]}
     times = []

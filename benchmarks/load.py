@@ -77,7 +77,7 @@ def server(url: str | None, max_sessions: int):
         return
     port = sessions.free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
+        [sys.executable, "-m", "footlab.server.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
         + ["--max-sessions", str(max_sessions)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -23,8 +23,8 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
 
 import mujoco  # noqa: E402
 
-from sim.biped import BipedParams  # noqa: E402
-from sim.mujoco_sim import BipedSim, run  # noqa: E402
+from footlab.sim.biped import BipedParams  # noqa: E402
+from footlab.sim.mujoco_sim import BipedSim, run  # noqa: E402
 
 
 def raw_steps_per_s(sim: BipedSim, steps: int) -> float:

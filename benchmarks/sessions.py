@@ -136,7 +136,7 @@ def free_port() -> int:
 
 def physics_cost() -> float:
     """CPU seconds one session's physics and sampling take per sim second (no viewer)."""
-    from server.session import LabSession
+    from footlab.server.session import LabSession
 
     s = LabSession("bench")
     s.advance(1000)

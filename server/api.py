@@ -24,7 +24,7 @@ import numpy as np
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
-from server.schemas import (
+from footlab.server.schemas import (
     MAX_BATCH,
     MAX_POINTS,
     MUJOCO_MAX_SECONDS,
@@ -40,11 +40,11 @@ from server.schemas import (
     design_response,
     finite,
 )
-from sim.checks import FootlabError
-from sim.design import ANY_FEET, CASES, MAX_FEET, Design, design_batch, from_gains, native, weight_shapes
-from sim.linear_sim import MAX_STEPS, simulate
-from sim.metrics import Run, series, summarise
-from sim.mujoco_sim import run as mujoco_run
+from footlab.sim.checks import FootlabError
+from footlab.sim.design import ANY_FEET, CASES, MAX_FEET, Design, design_batch, from_gains, native, weight_shapes
+from footlab.sim.linear_sim import MAX_STEPS, simulate
+from footlab.sim.metrics import Run, series, summarise
+from footlab.sim.mujoco_sim import run as mujoco_run
 
 # Every route may answer 422 (bad input, unsolvable design) or 413 (too large) with {"detail"}.
 ERRORS = {422: {"model": ErrorOut}, 413: {"model": ErrorOut}}

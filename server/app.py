@@ -21,17 +21,17 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from server.api import router
-from server.lab import router as lab_router
-from server.lab import start_lab
-from server.proxy import router as proxy_router
-from server.report import router as report_router
-from server.schemas import MAX_BATCH, MAX_POINTS, MUJOCO_MAX_SECONDS, TOO_LARGE, validation_message
-from sim.checks import FootlabError
-from sim.linear_sim import MAX_STEPS
+from footlab.server.api import router
+from footlab.server.lab import router as lab_router
+from footlab.server.lab import start_lab
+from footlab.server.proxy import router as proxy_router
+from footlab.server.report import router as report_router
+from footlab.server.schemas import MAX_BATCH, MAX_POINTS, MUJOCO_MAX_SECONDS, TOO_LARGE, validation_message
+from footlab.sim.checks import FootlabError
+from footlab.sim.linear_sim import MAX_STEPS
 
 MAX_BODY = 1 << 20  # bytes per request body (1 MiB)
-STATIC = files("static")
+STATIC = files("footlab.static")
 log = logging.getLogger("footlab")
 
 DESCRIPTION = f"""

@@ -20,9 +20,9 @@ from typing import Any, TextIO
 
 from pydantic import ValidationError
 
-from server.schemas import DesignRequest, design_response, finite, parse_items, validation_message
-from sim.checks import FootlabError
-from sim.design import CASES, MAX_FEET, prepare
+from footlab.server.schemas import DesignRequest, design_response, finite, parse_items, validation_message
+from footlab.sim.checks import FootlabError
+from footlab.sim.design import CASES, MAX_FEET, prepare
 
 CHUNK = 500  # designs per vectorised call in a batch; also the progress-bar step
 
@@ -160,7 +160,7 @@ def _progress(done: int, total: int, out: TextIO) -> None:
 
 
 def _design(args: argparse.Namespace) -> dict:
-    from server.api import design_items, design_one  # FastAPI is slow to import; --help need not wait
+    from footlab.server.api import design_items, design_one  # FastAPI is slow to import; --help need not wait
 
     if args.batch is None:
         try:
@@ -187,17 +187,8 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
     in memory (~4 MiB each) and holding the GIL and the compiler's memory meanwhile."""
     t = time.perf_counter()
     if child:
-        import sim
-
-        root = str(Path(sim.__file__).resolve().parent.parent)  # the same copy of sim
-        path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
-        code = f"from sim.design import prepare; prepare({feet!r})"
-        r = subprocess.run(
-            [sys.executable, "-c", code],
-            env={**os.environ, "PYTHONPATH": path},
-            capture_output=True,
-            text=True,
-        )
+        code = f"from footlab.sim.design import prepare; prepare({feet!r})"
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         if r.returncode:
             last = (r.stderr.strip().splitlines() or ["?"])[-1]
             print(f"footlab: could not build the LQR solver for {what} ({last})", file=sys.stderr)
@@ -213,8 +204,8 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
 def _serve(args: argparse.Namespace) -> None:
     import uvicorn
 
-    from server.app import app
-    from server.lab import LabConfig
+    from footlab.server.app import app
+    from footlab.server.lab import LabConfig
 
     app.state.lab_config = LabConfig(port=args.lab_port, max_sessions=args.max_sessions)
     # The designer's compiled kernels, built on the first start after an install and cached
@@ -258,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         _serve(args)
         return 0
     if args.command == "reproduce":
-        from server.report import reproduce  # matplotlib and MuJoCo load only for this command
+        from footlab.server.report import reproduce  # matplotlib and MuJoCo load only for this command
 
         out_dir = reproduce(args.out)
         print(f"footlab reproduce: wrote {out_dir / 'report.html'} and the figures beside it")

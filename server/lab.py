@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from fastapi import APIRouter, Request
 
-from server.session import (
+from footlab.server.session import (
     CASE_LABELS,
     LAB_CASES,
     OFFSET_LIMIT,
@@ -35,10 +35,10 @@ from server.session import (
     LabSession,
     SessionRegistry,
 )
-from sim.biped import FEET
-from sim.checks import FootlabError
-from sim.design import CASES
-from sim.mujoco_sim import SCENARIOS
+from footlab.sim.biped import FEET
+from footlab.sim.checks import FootlabError
+from footlab.sim.design import CASES
+from footlab.sim.mujoco_sim import SCENARIOS
 
 log = logging.getLogger("footlab.lab")
 

@@ -23,9 +23,9 @@ import numpy as np
 from fastapi import APIRouter
 from fastapi.staticfiles import StaticFiles
 
-from sim import claims as C
-from sim.metrics import Run, summarise
-from sim.params import BalanceParams
+from footlab.sim import claims as C
+from footlab.sim.metrics import Run, summarise
+from footlab.sim.params import BalanceParams
 
 DEFAULT_OUT = Path("reproduction")
 RUN_XLIM = C.RUN_SECONDS  # s, time axis of Figs. 2 and 3

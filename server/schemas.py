@@ -27,10 +27,10 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from sim.design import CASES, Design
-from sim.linear_sim import MAX_STEPS, Push
-from sim.mujoco_sim import SCENARIOS, Scenario
-from sim.params import BalanceParams
+from footlab.sim.design import CASES, Design
+from footlab.sim.linear_sim import MAX_STEPS, Push
+from footlab.sim.mujoco_sim import SCENARIOS, Scenario
+from footlab.sim.params import BalanceParams
 
 MAX_BATCH = 1000  # designs per POST /api/design/batch
 MAX_POINTS = 5000  # samples per series in POST /api/simulate

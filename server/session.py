@@ -36,11 +36,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.biped import FEET, BipedParams
-from sim.checks import DesignError, FootlabError, check_matrix
-from sim.design import Design, design, from_gains, weight_shapes
-from sim.linear_sim import DEFAULT_OFFSETS, simulate
-from sim.mujoco_sim import CONTACT_STATES, SCENARIOS, BipedSim, Scenario
+from footlab.sim.biped import FEET, BipedParams
+from footlab.sim.checks import DesignError, FootlabError, check_matrix
+from footlab.sim.design import Design, design, from_gains, weight_shapes
+from footlab.sim.linear_sim import DEFAULT_OFFSETS, simulate
+from footlab.sim.mujoco_sim import CONTACT_STATES, SCENARIOS, BipedSim, Scenario
 
 log = logging.getLogger("footlab.lab")
 

@@ -3,9 +3,9 @@
 Pure numerics: nothing here imports ``server``, viser or FastAPI.
 """
 
-from sim.checks import DesignError, FootlabError
-from sim.design import CASES, Design, design, design_batch
-from sim.params import BalanceParams
+from footlab.sim.checks import DesignError, FootlabError
+from footlab.sim.design import CASES, Design, design, design_batch
+from footlab.sim.params import BalanceParams
 
 __all__ = [
     "CASES",

@@ -42,8 +42,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.checks import FootlabError, check_positive
-from sim.params import BalanceParams
+from footlab.sim.checks import FootlabError, check_positive
+from footlab.sim.params import BalanceParams
 
 # Unit template: (name, mass fraction, shape, centre z / H, size / H, lateral y / H).
 # Shapes: capsule (half-length, radius), box (half x, half y, half z), sphere (radius).

@@ -25,13 +25,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from sim.design import K_PAPER, K_ROBOT, design, design_arrays
-from sim.linear_sim import DEFAULT_OFFSETS, Push, simulate
-from sim.lqr import diagnose, dlqr
-from sim.metrics import Run
-from sim.model import integrator_plant, plant
-from sim.params import BalanceParams
-from sim.structure import analyse
+from footlab.sim.design import K_PAPER, K_ROBOT, design, design_arrays
+from footlab.sim.linear_sim import DEFAULT_OFFSETS, Push, simulate
+from footlab.sim.lqr import diagnose, dlqr
+from footlab.sim.metrics import Run
+from footlab.sim.model import integrator_plant, plant
+from footlab.sim.params import BalanceParams
+from footlab.sim.structure import analyse
 
 REPRODUCED, DIFFERS, ILL_POSED = "reproduced", "differs", "ill-posed as printed"
 VERDICTS = (REPRODUCED, DIFFERS, ILL_POSED)
@@ -730,7 +730,7 @@ def claim_case4(params: BalanceParams | None = None, runs: dict[str, Run] | None
 
 def claim_single_integrator(params: BalanceParams | None = None, n: int = 90) -> Claim:
     """Sec. I / III: one integrator state cannot remove the steady-state error."""
-    from sim.lqr import dlqr_batch
+    from footlab.sim.lqr import dlqr_batch
 
     p = _p(params)
     phi = np.linspace(0, np.pi, n, endpoint=False)
@@ -1002,8 +1002,8 @@ def claim_three_feet(params: BalanceParams | None = None) -> Claim:
 
 def mujoco_runs(duration: float = RUN_SECONDS) -> dict[str, Run]:
     """Fig. 3: the four cases on the MuJoCo biped (paper offsets, no auto reset)."""
-    from sim.biped import BipedParams
-    from sim.mujoco_sim import run
+    from footlab.sim.biped import BipedParams
+    from footlab.sim.mujoco_sim import run
 
     bp = BipedParams()
     return {c: run(design(c, bp.balance), bp, duration=duration, auto_reset=False) for c in FOUR_CASES}
@@ -1016,15 +1016,15 @@ def _fall_time(r: Run) -> float:
 
 def robot_gains_fall_time(duration: float = RUN_SECONDS) -> float:
     """When Eq. 10's gains fall on the MuJoCo biped (inf if they do not within ``duration``)."""
-    from sim.mujoco_sim import run
+    from footlab.sim.mujoco_sim import run
 
     return _fall_time(run(K_ROBOT, None, duration=duration, auto_reset=False))
 
 
 def claim_mediolateral() -> Claim:
     """Sec. V: sideways the stance is passively stable; tested on the MuJoCo biped."""
-    from sim.biped import BipedParams
-    from sim.mujoco_sim import BipedSim, run
+    from footlab.sim.biped import BipedParams
+    from footlab.sim.mujoco_sim import BipedSim, run
 
     bp = BipedParams()
     sim = BipedSim(bp, "coupled", offsets=(0.0, 0.0), auto_reset=False)
@@ -1144,8 +1144,8 @@ def robustness(
     push_duration: float = 0.1,
 ) -> Robustness:
     """Bisection over short MuJoCo runs (no auto reset; survival = no fall event)."""
-    from sim.biped import BipedParams
-    from sim.mujoco_sim import SCENARIOS, Scenario, run
+    from footlab.sim.biped import BipedParams
+    from footlab.sim.mujoco_sim import SCENARIOS, Scenario, run
 
     bp = BipedParams()
     gains = {c: (K_ROBOT if c == "robot" else design(c, bp.balance).K) for c in ROBUST_CASES}

@@ -27,12 +27,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.checks import DesignError, FootlabError, check_matrix, check_weight
-from sim.lqr import dlqr_batch
-from sim.lqr import prepare as prepare_solver
-from sim.model import common_states, integrator_plant, plant
-from sim.params import BalanceParams
-from sim.structure import Structure, analyse, analyse_batch
+from footlab.sim.checks import DesignError, FootlabError, check_matrix, check_weight
+from footlab.sim.lqr import dlqr_batch
+from footlab.sim.lqr import prepare as prepare_solver
+from footlab.sim.model import common_states, integrator_plant, plant
+from footlab.sim.params import BalanceParams
+from footlab.sim.structure import Structure, analyse, analyse_batch
 
 K_ROBOT = np.array([[468.0, 1.0, 0.001, -0.998], [468.0, 1.0, -0.998, 0.001]])  # Eq. 10
 K_PAPER = np.array([[468.0, 185.0, 0.001, -0.998], [468.0, 185.0, -0.998, 0.001]])  # Eq. 9

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.checks import FootlabError, check_matrix, check_positive, check_vector
-from sim.design import Design
-from sim.metrics import Run, cop_from_torque, edge_events, joint_cop
-from sim.model import plant
-from sim.params import BalanceParams
+from footlab.sim.checks import FootlabError, check_matrix, check_positive, check_vector
+from footlab.sim.design import Design
+from footlab.sim.metrics import Run, cop_from_torque, edge_events, joint_cop
+from footlab.sim.model import plant
+from footlab.sim.params import BalanceParams
 
 DEFAULT_OFFSETS = (0.0, -0.5)  # N m, left and right: the paper's right-ankle miscalibration
 MAX_STEPS = 200_000  # the longest linear run (200 s at 1 kHz)

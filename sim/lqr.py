@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.checks import DesignError
-from sim.lqr_kernel import NEWTON_TOL, kernel
+from footlab.sim.checks import DesignError
+from footlab.sim.lqr_kernel import NEWTON_TOL, kernel
 
 _RESIDUAL_TOL = 1e-9  # relative Riccati residual accepted
 _THREAD_MIN = 256  # items per thread below which splitting costs more than it saves (~3 µs each)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.params import BalanceParams
+from footlab.sim.params import BalanceParams
 
 
 def pendulum_rows(ml, inertia, g, ts):

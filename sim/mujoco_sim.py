@@ -36,12 +36,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sim.biped import FEET, SUPPORT_DEPTH, SUPPORT_PARK, BipedParams, build
-from sim.checks import FootlabError, check_matrix, check_positive, check_vector
-from sim.design import Design, design
-from sim.linear_sim import DEFAULT_OFFSETS, Push
-from sim.metrics import Run
-from sim.params import BalanceParams
+from footlab.sim.biped import FEET, SUPPORT_DEPTH, SUPPORT_PARK, BipedParams, build
+from footlab.sim.checks import FootlabError, check_matrix, check_positive, check_vector
+from footlab.sim.design import Design, design
+from footlab.sim.linear_sim import DEFAULT_OFFSETS, Push
+from footlab.sim.metrics import Run
+from footlab.sim.params import BalanceParams
 
 CONTACT_STATES = ("flat", "heel", "toe", "air")  # codes 0..3 in the state arrays
 _ENTER_EVENT = {1: "toe_lift", 2: "heel_lift", 3: "airborne"}  # entering heel-only: the toe lifted

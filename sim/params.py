@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sim.checks import FootlabError, check_positive
+from footlab.sim.checks import FootlabError, check_positive
 
 
 @dataclass(frozen=True)

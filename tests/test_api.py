@@ -10,11 +10,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from server.app import MAX_BODY, create_app
-from server.schemas import MAX_BATCH, MAX_POINTS, BatchOut, CasesOut, DesignOut, SimulateOut
-from sim.design import ANY_FEET, CASES, K_PAPER, native, weight_shapes
-from sim.linear_sim import MAX_STEPS
-from sim.params import BalanceParams
+from footlab.server.app import MAX_BODY, create_app
+from footlab.server.schemas import MAX_BATCH, MAX_POINTS, BatchOut, CasesOut, DesignOut, SimulateOut
+from footlab.sim.design import ANY_FEET, CASES, K_PAPER, native, weight_shapes
+from footlab.sim.linear_sim import MAX_STEPS
+from footlab.sim.params import BalanceParams
 
 with warnings.catch_warnings():
     # Starlette asks for httpx2 at import; the test extras pin httpx, which still works.

@@ -15,16 +15,16 @@ import numpy as np
 import pytest
 from live_server import free_port
 
-from server.app import create_app
-from server.cli import main
-from sim.design import K_PAPER
+from footlab.server.app import create_app
+from footlab.server.cli import main
+from footlab.sim.design import K_PAPER
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", "Using `httpx` with `starlette.testclient`")
     from fastapi.testclient import TestClient
 
 _SCRIPT = Path(sys.executable).with_name("footlab")
-FOOTLAB = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "server.cli"]
+FOOTLAB = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "footlab.server.cli"]
 
 
 def footlab(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:

@@ -46,7 +46,7 @@ def stack(tmp_path_factory):
     sinks = [log.open("w") for log in logs]
     replicas = [
         subprocess.Popen(
-            [sys.executable, "-m", "server.cli", "serve", "--host", "127.0.0.1", "--port", str(p)],
+            [sys.executable, "-m", "footlab.server.cli", "serve", "--host", "127.0.0.1", "--port", str(p)],
             stdout=sink,
             stderr=subprocess.STDOUT,
         )

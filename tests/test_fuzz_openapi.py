@@ -17,7 +17,7 @@ from schemathesis.specs.openapi.checks import (
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's httpx/httpx2 notice at import
-    from server.app import create_app
+    from footlab.server.app import create_app
 
 app = create_app()
 # GET /api/reproduce takes no input and computes the whole report once (~10 s): it has its

@@ -9,9 +9,9 @@ import threading
 
 import numpy as np
 
-from server.lab import LabView
-from server.session import LabSession, Scheduler, Ticker
-from sim.mujoco_sim import CONTACT_STATES, BipedSim
+from footlab.server.lab import LabView
+from footlab.server.session import LabSession, Scheduler, Ticker
+from footlab.sim.mujoco_sim import CONTACT_STATES, BipedSim
 
 
 def same(a: float, b: float) -> bool:

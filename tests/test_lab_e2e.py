@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 from live_server import live_server
 
-from server.app import create_app
-from server.lab import LabConfig
+from footlab.server.app import create_app
+from footlab.server.lab import LabConfig
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"

@@ -23,8 +23,8 @@ from websockets.asyncio.server import serve
 from websockets.datastructures import Headers
 from websockets.http11 import Response
 
-from server.app import create_app
-from server.lab import LabConfig
+from footlab.server.app import create_app
+from footlab.server.lab import LabConfig
 
 PAGE = b"<!doctype html><title>fake viser</title>" + b"x" * 5000
 

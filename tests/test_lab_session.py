@@ -11,16 +11,16 @@ import time
 import numpy as np
 import pytest
 
-from server.lab import LESSONS, design_markdown, gain_map_svg
-from server.session import (
+from footlab.server.lab import LESSONS, design_markdown, gain_map_svg
+from footlab.server.session import (
     SERIES,
     CapacityError,
     LabSession,
     SessionRegistry,
     parse_gain,
 )
-from sim.checks import FootlabError
-from sim.design import K_PAPER, design
+from footlab.sim.checks import FootlabError
+from footlab.sim.design import K_PAPER, design
 
 
 @pytest.fixture

@@ -10,8 +10,8 @@ import threading
 import httpx
 import pytest
 
-import server.api as api
-from server.app import create_app
+import footlab.server.api as api
+from footlab.server.app import create_app
 
 ORIGINAL_DESIGN_BATCH = api.design_batch
 

@@ -10,13 +10,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim.biped import BipedParams, body_inertial, build
-from sim.checks import FootlabError
-from sim.design import design
-from sim.linear_sim import Push, simulate
-from sim.metrics import series, summarise
-from sim.mujoco_sim import BipedSim, Noise, Scenario, run
-from sim.params import BalanceParams
+from footlab.sim.biped import BipedParams, body_inertial, build
+from footlab.sim.checks import FootlabError
+from footlab.sim.design import design
+from footlab.sim.linear_sim import Push, simulate
+from footlab.sim.metrics import series, summarise
+from footlab.sim.mujoco_sim import BipedSim, Noise, Scenario, run
+from footlab.sim.params import BalanceParams
 
 P = BipedParams()
 TABLE_I = BalanceParams()

@@ -62,10 +62,62 @@ def test_every_module_the_code_imports_is_a_runtime_dependency():
                 names = [node.module]
             for name in names:
                 top = name.split(".")[0]
-                if top in sys.stdlib_module_names or top in ("sim", "server", "static", "__future__"):
+                if top in sys.stdlib_module_names or top in ("footlab", "__future__"):
                     continue
                 dists = {d.lower().replace("_", "-") for d in owners.get(top, [top])}
                 # numpy/scipy etc. by name; starlette/pydantic/anyio come with fastapi
                 if not dists & declared and not dists & {"starlette", "pydantic", "pydantic-core", "anyio"}:
                     missing.add(f"{top} ({path.relative_to(ROOT)})")
     assert not missing, f"imported but not in [project] dependencies: {sorted(missing)}"
+
+
+def test_the_wheel_installs_one_top_level_package_footlab(tmp_path):
+    # What `pip install .` puts into site-packages is the wheel's content: footlab/ and its
+    # metadata, nothing named sim, server or static that another install could collide with.
+    import subprocess
+    import sys
+    import zipfile
+
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("footlab-*.whl")
+    tops = {name.split("/")[0] for name in zipfile.ZipFile(wheel).namelist()}
+    assert {t for t in tops if not t.endswith(".dist-info")} == {"footlab"}, sorted(tops)
+    names = zipfile.ZipFile(wheel).namelist()
+    for sub in ("footlab/sim/design.py", "footlab/server/app.py", "footlab/static/index.html"):
+        assert sub in names, f"{sub} missing from the wheel"
+    # and it imports as footlab from anywhere, with no top-level sim/server/static
+    target = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(target)
+    code = (
+        "import importlib.util as u, footlab, footlab.server.app; "
+        "assert footlab.__file__.startswith(%r), footlab.__file__; "
+        "assert [m for m in ('sim', 'server', 'static') if u.find_spec(m)] == []" % str(target)
+    )
+    subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env={"PYTHONPATH": str(target)}, check=True)
+
+
+def test_the_public_api_docstring_examples_run():
+    import doctest
+
+    import footlab
+
+    # the examples include Eq. 9's gains and case 1's -4.5 mm CoP difference
+    result = doctest.testmod(footlab, extraglobs={"footlab": footlab}, optionflags=doctest.ELLIPSIS)
+    assert result.attempted >= 8 and result.failed == 0, result
+
+
+def test_import_footlab_is_light():
+    # A notebook's `import footlab` loads no numerics, web server or simulator until used.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, footlab; heavy = [m for m in ('numba', 'scipy', 'mujoco', 'viser', 'fastapi') "
+        "if m in sys.modules]; assert not heavy, heavy; footlab.BalanceParams(); "
+        "assert 'footlab.sim.params' in sys.modules"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

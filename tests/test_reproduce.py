@@ -14,13 +14,13 @@ import warnings
 import numpy as np
 import pytest
 
-from server import report
-from server.app import create_app
-from server.cli import main
-from sim import claims as C
-from sim.biped import BipedParams
-from sim.design import K_PAPER, design
-from sim.params import BalanceParams
+from footlab.server import report
+from footlab.server.app import create_app
+from footlab.server.cli import main
+from footlab.sim import claims as C
+from footlab.sim.biped import BipedParams
+from footlab.sim.design import K_PAPER, design
+from footlab.sim.params import BalanceParams
 
 with warnings.catch_warnings():
     # Starlette asks for httpx2 at import; the test extras pin httpx, which still works.

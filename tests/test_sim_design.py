@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim import CASES, BalanceParams, DesignError, FootlabError, design, design_batch
-from sim.design import K_ROBOT, from_gains, weight_shapes
+from footlab.sim import CASES, BalanceParams, DesignError, FootlabError, design, design_batch
+from footlab.sim.design import K_ROBOT, from_gains, weight_shapes
 
 
 def test_eq9_to_the_printed_digits():

@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim import BalanceParams, FootlabError, design
-from sim.linear_sim import Push, simulate
-from sim.metrics import summarise
+from footlab.sim import BalanceParams, FootlabError, design
+from footlab.sim.linear_sim import Push, simulate
+from footlab.sim.metrics import summarise
 
 P = BalanceParams()
 F = P.foot_load(2)  # N per foot

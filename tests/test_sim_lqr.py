@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from mp_reference import dlqr_mp
 
-from sim import DesignError
-from sim.design import design_arrays
-from sim.lqr import dlqr, dlqr_batch
-from sim.model import integrator_plant
+from footlab.sim import DesignError
+from footlab.sim.design import design_arrays
+from footlab.sim.lqr import dlqr, dlqr_batch
+from footlab.sim.model import integrator_plant
 
 
 @pytest.mark.parametrize("q, r", [(1.0, 1.0), (4.0, 0.25), (1e-6, 1e3), (1e6, 1e-3)])
@@ -207,7 +207,7 @@ import numba.core.caching
 numba.core.caching.CacheImpl._locator_classes = []  # as if no directory were writable
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
-    from sim.lqr import dlqr
+    from footlab.sim.lqr import dlqr
     K, P = dlqr([[1.0]], [[1.0]], [[1.0]], [[1.0]])
 print(float(K[0, 0]), float(P[0, 0]), any("NUMBA_CACHE_DIR" in str(w.message) for w in caught))
 """

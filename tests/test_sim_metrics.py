@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sim.metrics import Run, cop_from_torque, joint_cop, series, settling_time, summarise
+from footlab.sim.metrics import Run, cop_from_torque, joint_cop, series, settling_time, summarise
 
 
 def make_run(T=1001, dt=0.01, load=(100.0, 100.0), events=()):

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from sim import BalanceParams, FootlabError
-from sim.lqr import dlqr
-from sim.model import integrator_plant, plant
+from footlab.sim import BalanceParams, FootlabError
+from footlab.sim.lqr import dlqr
+from footlab.sim.model import integrator_plant, plant
 
 
 def test_table_one_defaults():
