@@ -1,7 +1,7 @@
 """The FastAPI application: routes, error handling, body-size limit, landing page.
 
-``create_app()`` builds a fresh app (tests make their own; the live lab issue adds its
-viser server to the ``lifespan``); ``app`` is the one ``footlab serve`` runs.
+``create_app(lab=...)`` builds an app from its configuration (``footlab serve`` and the
+tests each make their own); its ``lifespan`` owns the long-lived services (the live lab).
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from footlab.server.api import router
+from footlab.server.lab import LabConfig, start_lab
 from footlab.server.lab import router as lab_router
-from footlab.server.lab import start_lab
 from footlab.server.proxy import router as proxy_router
 from footlab.server.report import router as report_router
 from footlab.server.schemas import MAX_BATCH, MAX_POINTS, MUJOCO_MAX_SECONDS, TOO_LARGE, validation_message
@@ -131,7 +131,7 @@ class Assets(StaticFiles):
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     # Long-lived services (the viser lab, session threads) start here and stop after yield.
-    app.state.lab = await asyncio.to_thread(start_lab, getattr(app.state, "lab_config", None))
+    app.state.lab = await asyncio.to_thread(start_lab, app.state.lab_config)
     try:
         yield
     finally:
@@ -146,8 +146,9 @@ def cors_origins_from_env() -> list[str]:
     return [o.strip() for o in os.environ.get("FOOTLAB_CORS_ORIGINS", "").split(",") if o.strip()]
 
 
-def create_app(cors_origins: list[str] | None = None) -> FastAPI:
-    """The app; ``cors_origins`` (default: FOOTLAB_CORS_ORIGINS) opens CORS to those origins only."""
+def create_app(lab: LabConfig | None = None, cors_origins: list[str] | None = None) -> FastAPI:
+    """The app. ``lab`` configures the live lab (default ``LabConfig()``; ``enabled=False``
+    for none); ``cors_origins`` (default: FOOTLAB_CORS_ORIGINS) opens CORS to those origins only."""
     # docs_url=None: /docs is served below from the vendored Swagger UI, not from a CDN.
     app = FastAPI(
         title="footlab",
@@ -158,6 +159,7 @@ def create_app(cors_origins: list[str] | None = None) -> FastAPI:
         redoc_url=None,
     )
     app.state.unexpected_errors = 0
+    app.state.lab_config = lab or LabConfig()
     app.include_router(router)
     app.include_router(report_router)  # GET /api/reproduce, /reproduction/ (the latest report)
     app.include_router(lab_router)  # GET /api/lab/sessions
@@ -222,5 +224,3 @@ def create_app(cors_origins: list[str] | None = None) -> FastAPI:
     app.mount("/static", Assets(directory=str(STATIC)), name="static")
     return app
 
-
-app = create_app()

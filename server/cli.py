@@ -204,10 +204,10 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
 def _serve(args: argparse.Namespace) -> None:
     import uvicorn
 
-    from footlab.server.app import app
+    from footlab.server.app import create_app
     from footlab.server.lab import LabConfig
 
-    app.state.lab_config = LabConfig(port=args.lab_port, max_sessions=args.max_sessions)
+    app = create_app(lab=LabConfig(port=args.lab_port, max_sessions=args.max_sessions))
     # The designer's compiled kernels, built on the first start after an install and cached
     # on disk by numba after that, so that no request waits for a compile: the two-foot
     # cases' here before listening, the other foot counts' (~30 s the first time) by a

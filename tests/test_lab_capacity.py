@@ -5,12 +5,14 @@ frame with nothing new sends nothing."""
 from __future__ import annotations
 
 import math
-import threading
 
 import numpy as np
+from live_server import free_port
 
-from footlab.server.lab import LabView
-from footlab.server.session import LabSession, Scheduler, Ticker
+from footlab.server.gui import Panels
+from footlab.server.scene import Scene
+from footlab.server.scheduler import Scheduler, Ticker
+from footlab.server.session import LabSession
 from footlab.sim.mujoco_sim import CONTACT_STATES, BipedSim
 
 
@@ -64,57 +66,32 @@ def test_plots_are_spread_over_the_ticks():
     assert sorted(phases.count(p) for p in range(3)) == [2, 2, 3], f"phases {phases}"
 
 
-class FakeHandle:
-    def __init__(self) -> None:
-        self.assigned: list[str] = []
-
-    def __setattr__(self, name, value) -> None:
-        if name != "assigned":
-            self.assigned.append(name)
-        object.__setattr__(self, name, value)
-
-
-class FakeClient:
-    def __init__(self) -> None:
-        self.atomics = 0
-
-    def atomic(self):
-        client = self
-
-        class Batch:
-            def __enter__(self):
-                client.atomics += 1
-
-            def __exit__(self, *exc):
-                return False
-
-        return Batch()
-
-    def add_notification(self, *a, **k) -> None:
-        pass
-
-
 def test_a_frame_with_nothing_new_sends_nothing():
-    """Quiet stance, paused: after the first frame, no node, text or batch is sent."""
-    s = LabSession("q")
-    s.set_paused(True)
-    view = LabView.__new__(LabView)  # the render path only, on fake handles
-    view.client, view.session, view.closed, view.renders = FakeClient(), s, False, 0
-    view.magnification, view.show_markers, view.show_arrows, view.show_plots = 20.0, True, True, False
-    view._sent, view._texts, view._contact, view._busy = (
-        {},
-        {},
-        {"left": "flat", "right": "flat"},
-        threading.Lock(),
-    )
-    view.frames = {name: FakeHandle() for name in s.sim.frames()}
-    view.cop_nodes = {f: FakeHandle() for f in ("left", "right")}
-    view.arrows = {f: FakeHandle() for f in ("left", "right")}
-    view.joint_node, view.status, view.readout, view.event_log = (FakeHandle() for _ in range(4))
-    view.render(s, True)
-    assert view.client.atomics == 1 and view.frames["body"].assigned == ["position", "wxyz"]
-    before = {id(h): len(h.assigned) for h in (*view.frames.values(), view.status, view.readout)}
-    view.render(s, True)
-    view.render(s, False)
-    assert view.client.atomics == 1, "an unchanged frame must not open a batch (nor wake viser)"
-    assert {id(h): len(h.assigned) for h in (*view.frames.values(), view.status, view.readout)} == before
+    """Quiet stance, paused: after the first frame, the real scene and panels (on a real viser
+    server, no browser needed) collect nothing more to send, so no batch is opened."""
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        s = LabSession("q")
+        s.set_paused(True)
+        scene = Scene(server.scene, s)
+        panels = Panels(server, s, scene)
+
+        def collect() -> list:
+            ops: list = []
+            f = s.frame()
+            scene.draw(f, ops.append)
+            panels.draw(s, f, ops.append)
+            return ops
+
+        first = collect()
+        sent = {(type(h).__name__, prop) for h, prop, _ in first}
+        assert ("FrameHandle", "position") in sent and ("FrameHandle", "wxyz") in sent, sent
+        assert any(prop == "content" for _, prop, _ in first), "the first frame writes the status text"
+        assert collect() == [] and collect() == [], "an unchanged frame must send nothing"
+        s.set_paused(False)
+        s.advance(50)
+        assert collect(), "a moving biped sends its poses again"
+    finally:
+        server.stop()

@@ -65,8 +65,7 @@ def control(page, label: str):
 
 def test_lab_in_a_real_browser():
     sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
-    app = create_app()
-    app.state.lab_config = LabConfig(max_sessions=4)
+    app = create_app(lab=LabConfig(max_sessions=4))
     with live_server(app) as base, sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
             tempfile.mkdtemp(prefix="footlab-chromium-"),

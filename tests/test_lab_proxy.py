@@ -109,8 +109,7 @@ class FakeRegistry:
 @pytest.fixture(scope="module")
 def proxied(upstream):
     """(base URL, app) of the app under uvicorn with the fake upstream as its lab."""
-    app = create_app()
-    app.state.lab_config = LabConfig(enabled=False)  # no viser: the fake upstream stands in
+    app = create_app(lab=LabConfig(enabled=False))  # no viser: the fake upstream stands in
     with live_server(app) as base:
         app.state.lab = SimpleNamespace(port=upstream.port, registry=FakeRegistry())
         yield base, app
@@ -182,8 +181,7 @@ def test_full_lab_says_so_over_http_and_websocket(proxied):
 
 
 def test_no_lab_and_dead_upstream_fail_fast_with_a_message():
-    app = create_app()
-    app.state.lab_config = LabConfig(enabled=False)
+    app = create_app(lab=LabConfig(enabled=False))
     with live_server(app) as base:
         r = httpx.get(base + "/lab/")
         assert r.status_code == 503 and r.json() == {"detail": "the lab is not running on this server"}
@@ -255,8 +253,7 @@ def test_real_lab_sessions_open_are_capped_and_freed():
     message, closing frees the session within 5 s, and the slot serves the next visitor."""
     import viser
 
-    app = create_app()
-    app.state.lab_config = LabConfig(max_sessions=1)
+    app = create_app(lab=LabConfig(max_sessions=1))
     proto = f"viser-v{viser.__version__}"
     with live_server(app) as base:
         page = httpx.get(base + "/lab/")
@@ -293,8 +290,7 @@ def test_connect_disconnect_cycles_leak_no_sessions_views_or_threads():
     """Tabs that open and close (some abruptly, mid-build) leave nothing behind."""
     import viser
 
-    app = create_app()
-    app.state.lab_config = LabConfig(max_sessions=4)
+    app = create_app(lab=LabConfig(max_sessions=4))
     proto = f"viser-v{viser.__version__}"
     with live_server(app) as base:
         lab = app.state.lab

@@ -11,14 +11,9 @@ import time
 import numpy as np
 import pytest
 
-from footlab.server.lab import LESSONS, design_markdown, gain_map_svg
-from footlab.server.session import (
-    SERIES,
-    CapacityError,
-    LabSession,
-    SessionRegistry,
-    parse_gain,
-)
+from footlab.server.content import LESSONS, design_markdown, gain_map_svg
+from footlab.server.scheduler import CapacityError, SessionRegistry
+from footlab.server.session import SERIES, LabSession, parse_gain
 from footlab.sim.checks import FootlabError
 from footlab.sim.design import K_PAPER, design
 

@@ -1,0 +1,292 @@
+"""Running many lab sessions: the scheduler thread that steps them in real time and the
+registry that holds them, at most ``cap``.
+
+``SessionRegistry`` holds the sessions of one server: at most ``cap`` of them, run by a
+``Scheduler`` thread that advances every session's physics in real time and calls its
+viewer's ``render`` hook at ``scene_hz`` (scene) and ``plot_hz`` (plots); one thread for
+all sessions, because the GIL makes a thread per session slower (see ``Scheduler``). An
+exception in one session's step or render is logged and contained: that session is reset
+and carries on, and the others never notice.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+from footlab.server.session import MAX_TICK_SIM, LabSession
+from footlab.sim.checks import FootlabError
+
+log = logging.getLogger("footlab.lab")
+
+
+class CapacityError(FootlabError):
+    """The lab has its ``cap`` sessions already."""
+
+
+class Ticker:
+    """One session inside a ``Scheduler``: its sim-time debt, render hook and rates."""
+
+    def __init__(self, session: LabSession, render: Callable[[LabSession, bool], None] | None) -> None:
+        self.session, self.render = session, render
+        self.active = True
+        self.idle = threading.Event()  # set while the scheduler is not inside this session
+        self.idle.set()
+        self.owed = 0.0  # sim seconds due but not yet stepped
+        self.last: float | None = None
+        self.ticks = 0
+        self.phase = 0  # which tick of plot_every this session's plots go in (set by the Scheduler)
+        self._stats: deque[tuple[float, float, float]] = deque()  # (wall, sim time, scale wanted)
+        self._frames: deque[float] = deque()
+
+    def tick(self, now: float, plot_every: int) -> None:
+        s = self.session
+        dt = 0.0 if self.last is None else now - self.last
+        self.last = now
+        try:
+            if not s.paused:
+                self.owed = min(self.owed + dt * s.time_scale, MAX_TICK_SIM)
+                self.owed -= s.advance(int(self.owed / s.sim.ts)) * s.sim.ts
+            else:
+                self.owed = 0.0
+            if self.render is not None:
+                self.render(s, (self.ticks + self.phase) % plot_every == 0)
+            self._frames.append(now)
+        except Exception:  # one session's bug must not stop it for good, nor touch the others
+            s.errors += 1
+            log.exception("lab session %s: error in step or render; resetting it", s.sid)
+            try:
+                s.reset()
+            except Exception:
+                log.exception("lab session %s: reset failed", s.sid)
+            if s.errors > 50:
+                log.error("lab session %s: too many errors; it stops", s.sid)
+                self.active = False
+        self.ticks += 1
+        self._stats.append((now, s.sim.t, 0.0 if s.paused else s.time_scale))
+        while self._stats and now - self._stats[0][0] > 3.0:
+            self._stats.popleft()
+        while self._frames and now - self._frames[0] > 3.0:
+            self._frames.popleft()
+
+    def rates(self) -> tuple[float | None, float | None]:
+        """(real-time factor relative to the time scale asked for, scene updates per s),
+        over the last 3 s; None until there is a second of history or while paused."""
+        st, fr = list(self._stats), list(self._frames)
+        rtf = rate = None
+        if len(st) > 2 and st[-1][0] - st[0][0] > 1.0:
+            want = sum((b[0] - a[0]) * b[2] for a, b in zip(st[:-1], st[1:]))
+            if want > 0:
+                rtf = (st[-1][1] - st[0][1]) / want
+        if len(fr) > 2 and fr[-1] - fr[0] > 1.0:
+            rate = (len(fr) - 1) / (fr[-1] - fr[0])
+        return rtf, rate
+
+
+class Scheduler(threading.Thread):
+    """A worker thread that runs many sessions: each tick (``scene_hz``) every session
+    steps its physics up to real time (times its time scale) and renders; plots every
+    ``plot_every``-th tick, the sessions spread over those ticks (``Ticker.phase``) so their
+    plot updates do not all land in the same one. Ticks keep to a fixed beat (absolute
+    deadlines): the scene rate is ``scene_hz`` whenever a tick fits in its period.
+
+    Why not one thread per session: each MuJoCo step releases and retakes the GIL, and with
+    20 threads contending those hand-offs dominate (measured: 20 sessions reached 0.72 of
+    real time on 1.3 cores with a thread each, 0.99 on 0.57 cores stepped by one thread).
+    """
+
+    def __init__(self, name: str, scene_hz: float = 32.0, plot_hz: float = 10.0) -> None:
+        super().__init__(name=name, daemon=True)
+        self.period = 1.0 / scene_hz
+        self.plot_every = max(1, int(round(scene_hz / plot_hz)))
+        self.stop_event = threading.Event()
+        self._lock = threading.Lock()
+        self._tickers: list[Ticker] = []
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._tickers)
+
+    def add(self, ticker: Ticker) -> None:
+        with self._lock:
+            used = [0] * self.plot_every
+            for t in self._tickers:
+                used[t.phase % self.plot_every] += 1
+            ticker.phase = used.index(min(used))
+            self._tickers.append(ticker)
+
+    def remove(self, ticker: Ticker, timeout: float = 2.0) -> None:
+        """Take ``ticker`` out; on return the scheduler is no longer inside it."""
+        ticker.active = False
+        with self._lock:
+            if ticker in self._tickers:
+                self._tickers.remove(ticker)
+        if threading.current_thread() is not self:
+            ticker.idle.wait(timeout)
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self.stop_event.set()
+        if self.is_alive() and threading.current_thread() is not self:
+            self.join(timeout)
+
+    def run(self) -> None:
+        deadline = time.perf_counter()
+        while not self.stop_event.is_set():
+            with self._lock:
+                tickers = list(self._tickers)
+            for t in tickers:
+                if not t.active:
+                    continue
+                t.idle.clear()
+                try:
+                    if t.active:
+                        t.tick(time.perf_counter(), self.plot_every)
+                finally:
+                    t.idle.set()
+            deadline += self.period
+            now = time.perf_counter()
+            if deadline < now - self.period:  # more than a tick behind: drop it, no burst to catch up
+                deadline = now
+            self.stop_event.wait(max(0.0, deadline - now))
+
+
+class SessionRegistry:
+    """The live sessions of one server, at most ``cap``, run by ``workers`` scheduler
+    threads (started with the first session, stopped with ``close_all``). Thread-safe."""
+
+    def __init__(
+        self,
+        cap: int = 16,
+        factory: Callable[[str], LabSession] | None = None,
+        scene_hz: float = 32.0,
+        plot_hz: float = 10.0,
+        workers: int = 1,
+    ) -> None:
+        if not isinstance(cap, int) or isinstance(cap, bool) or cap < 1:
+            raise FootlabError(f"max sessions must be an integer >= 1; got {cap!r}")
+        self.cap = cap
+        self.factory = factory or LabSession
+        self.scene_hz, self.plot_hz, self.workers = scene_hz, plot_hz, max(1, int(workers))
+        self._lock = threading.Lock()
+        self._sessions: dict[str, tuple[LabSession, Ticker | None]] = {}
+        self._reserved = 0  # sessions being built (outside the lock: a BipedSim takes ~0.2 s)
+        self._schedulers: list[Scheduler] = []
+        self._where: dict[str, Scheduler] = {}
+
+    def full_message(self) -> str:
+        return (
+            f"The lab is full: all {self.cap} sessions are in use. "
+            "Please try again in a minute (a session is freed as soon as its tab closes)."
+        )
+
+    @property
+    def full(self) -> bool:
+        with self._lock:
+            return len(self._sessions) + self._reserved >= self.cap
+
+    def open(
+        self, sid: str, render: Callable[[LabSession, bool], None] | None = None, start: bool = True
+    ) -> LabSession:
+        """A new session ``sid``, running (unless ``start=False``); ``CapacityError`` when full."""
+        with self._lock:
+            if sid in self._sessions:
+                raise FootlabError(f"session {sid!r} exists already")
+            if len(self._sessions) + self._reserved >= self.cap:
+                raise CapacityError(self.full_message())
+            self._reserved += 1
+        try:
+            session = self.factory(sid)
+        finally:
+            with self._lock:
+                self._reserved -= 1
+        with self._lock:
+            self._sessions[sid] = (session, None)
+        if start:
+            self.start(sid, render)
+        return session
+
+    def _scheduler(self) -> Scheduler:
+        """The least loaded scheduler (under self._lock)."""
+        if len(self._schedulers) < self.workers:
+            sch = Scheduler(f"lab-scheduler-{len(self._schedulers)}", self.scene_hz, self.plot_hz)
+            sch.start()
+            self._schedulers.append(sch)
+            return sch
+        return min(self._schedulers, key=len)
+
+    def start(self, sid: str, render: Callable[[LabSession, bool], None] | None = None) -> None:
+        """Run a session opened with ``start=False``: its physics and ``render`` hook."""
+        with self._lock:
+            if sid not in self._sessions:  # closed before it started (the tab went away)
+                return
+            session, ticker = self._sessions[sid]
+            if ticker is not None:
+                raise FootlabError(f"session {sid!r} runs already")
+            ticker = Ticker(session, render)
+            self._sessions[sid] = (session, ticker)
+            sch = self._scheduler()
+            self._where[sid] = sch
+            sch.add(ticker)
+
+    def get(self, sid: str) -> LabSession | None:
+        with self._lock:
+            entry = self._sessions.get(sid)
+        return entry[0] if entry else None
+
+    def close(self, sid: str) -> bool:
+        """Stop and forget session ``sid``; False if there was none. On return its render
+        hook is not running and will not be called again."""
+        with self._lock:
+            entry = self._sessions.pop(sid, None)
+            sch = self._where.pop(sid, None)
+        if entry is None:
+            return False
+        if entry[1] is not None and sch is not None:
+            sch.remove(entry[1])
+        return True
+
+    def close_all(self) -> None:
+        """Close every session and stop the scheduler threads (server shutdown)."""
+        with self._lock:
+            sids = list(self._sessions)
+        for sid in sids:
+            self.close(sid)
+        with self._lock:
+            schedulers, self._schedulers = self._schedulers, []
+        for sch in schedulers:
+            sch.stop()
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._sessions)
+
+    def sids(self) -> list[str]:
+        with self._lock:
+            return list(self._sessions)
+
+    def info(self) -> dict:
+        """What GET /api/lab/sessions reports."""
+        with self._lock:
+            entries = list(self._sessions.items())
+        sessions = []
+        for sid, (s, ticker) in entries:
+            rtf, rate = ticker.rates() if ticker is not None else (None, None)
+            sessions.append(
+                {
+                    "id": sid,
+                    "case": s.case,
+                    "sim_time": round(s.sim.t, 4),
+                    "real_time_factor": None if rtf is None else round(rtf, 4),
+                    "scene_rate": None if rate is None else round(rate, 2),
+                    "time_scale": s.time_scale,
+                    "paused": s.paused,
+                    "offsets": list(s.offsets),
+                    "falls": s.falls,
+                    "errors": s.errors,
+                    "age": round(time.monotonic() - s.created, 2),
+                }
+            )
+        return {"count": len(sessions), "cap": self.cap, "sessions": sessions}
