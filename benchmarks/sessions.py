@@ -188,7 +188,7 @@ def main() -> int:
             [
                 sys.executable,
                 "-m",
-                "server.cli",
+                "footlab.server.cli",
                 "serve",
                 "--port",
                 str(port),

@@ -41,7 +41,16 @@ from footlab.server.schemas import (
     finite,
 )
 from footlab.sim.checks import FootlabError
-from footlab.sim.design import ANY_FEET, CASES, MAX_FEET, Design, design_batch, from_gains, native, weight_shapes
+from footlab.sim.design import (
+    ANY_FEET,
+    CASES,
+    MAX_FEET,
+    Design,
+    design_batch,
+    from_gains,
+    native,
+    weight_shapes,
+)
 from footlab.sim.linear_sim import MAX_STEPS, simulate
 from footlab.sim.metrics import Run, series, summarise
 from footlab.sim.mujoco_sim import run as mujoco_run

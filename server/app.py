@@ -13,6 +13,7 @@ import time
 from contextlib import asynccontextmanager
 from importlib.resources import files
 
+import httpx
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
@@ -22,8 +23,8 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from footlab.server.api import router
-from footlab.server.lab import LabConfig, start_lab
-from footlab.server.lab import router as lab_router
+from footlab.server.labcluster import LabCluster, LabConfig
+from footlab.server.labcluster import router as lab_router
 from footlab.server.proxy import router as proxy_router
 from footlab.server.report import router as report_router
 from footlab.server.schemas import MAX_BATCH, MAX_POINTS, MUJOCO_MAX_SECONDS, TOO_LARGE, validation_message
@@ -130,25 +131,49 @@ class Assets(StaticFiles):
 
 @asynccontextmanager
 async def lifespan(app: FastAPI):
-    # Long-lived services (the viser lab, session threads) start here and stop after yield.
-    app.state.lab = await asyncio.to_thread(start_lab, app.state.lab_config)
+    # Long-lived services start here and stop after yield: one HTTP client for the proxy and
+    # the lab's control calls, and the lab (in this process, or worker processes it watches).
+    app.state.http = httpx.AsyncClient(limits=httpx.Limits(max_connections=200, max_keepalive_connections=50))
+    app.state.lab, stop = await asyncio.to_thread(start_lab, app.state.lab_config, app.state.http)
     try:
         yield
     finally:
-        lab, app.state.lab = app.state.lab, None
-        if lab is not None:
-            await asyncio.to_thread(lab.stop)
+        app.state.lab = None
+        if stop is not None:
+            await asyncio.to_thread(stop)
+        await app.state.http.aclose()
 
 
-def cors_origins_from_env() -> list[str]:
+def start_lab(config: LabConfig, client: httpx.AsyncClient):
+    """(the app's ``LabCluster``, a function that stops what was started here) for ``config``."""
+    from footlab.server.labworker import Endpoint, LabNode, LabWorkers, WorkerConfig
+
+    if not config.enabled:
+        return None, None
+    if config.endpoints:  # workers run by footlab serve for several API processes
+        return LabCluster(list(config.endpoints), client), None
+    if config.workers == 0:  # one lab in this process (threads): what the tests use
+        node = LabNode(WorkerConfig(max_sessions=config.max_sessions, viser_port=config.port))
+        return LabCluster([Endpoint(0, node.control_url, node.token)], client), node.stop
+    workers = LabWorkers(config.workers, config.max_sessions, viser_port=config.port)
+    return LabCluster(workers.endpoints, client), workers.stop
+
+
+def origins_from_env() -> list[str]:
     """Origins allowed to call the API from other sites' pages: none unless the operator
     lists them, comma-separated, in FOOTLAB_CORS_ORIGINS."""
     return [o.strip() for o in os.environ.get("FOOTLAB_CORS_ORIGINS", "").split(",") if o.strip()]
 
 
-def create_app(lab: LabConfig | None = None, cors_origins: list[str] | None = None) -> FastAPI:
+def create_app(
+    lab: LabConfig | None = None,
+    cors_origins: list[str] | None = None,
+    allowed_origins: list[str] | None = None,
+) -> FastAPI:
     """The app. ``lab`` configures the live lab (default ``LabConfig()``; ``enabled=False``
-    for none); ``cors_origins`` (default: FOOTLAB_CORS_ORIGINS) opens CORS to those origins only."""
+    for none); ``cors_origins`` (default: FOOTLAB_CORS_ORIGINS) opens CORS to those origins
+    only; ``allowed_origins`` (default: the same list) are the other sites whose pages may
+    open the lab's WebSocket (its own origin always may)."""
     # docs_url=None: /docs is served below from the vendored Swagger UI, not from a CDN.
     app = FastAPI(
         title="footlab",
@@ -160,12 +185,13 @@ def create_app(lab: LabConfig | None = None, cors_origins: list[str] | None = No
     )
     app.state.unexpected_errors = 0
     app.state.lab_config = lab or LabConfig()
+    app.state.allowed_origins = set(origins_from_env() if allowed_origins is None else allowed_origins)
     app.include_router(router)
     app.include_router(report_router)  # GET /api/reproduce, /reproduction/ (the latest report)
     app.include_router(lab_router)  # GET /api/lab/sessions
     app.include_router(proxy_router)  # /lab/: the viser lab, proxied (HTTP + WebSocket)
     app.add_middleware(BodyLimit)
-    origins = cors_origins_from_env() if cors_origins is None else cors_origins
+    origins = origins_from_env() if cors_origins is None else cors_origins
     if origins:  # closed by default: no CORS headers at all
         app.add_middleware(
             CORSMiddleware,

@@ -8,7 +8,6 @@ and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import os
 import subprocess
@@ -23,6 +22,11 @@ from pydantic import ValidationError
 from footlab.server.schemas import DesignRequest, design_response, finite, parse_items, validation_message
 from footlab.sim.checks import FootlabError
 from footlab.sim.design import CASES, MAX_FEET, prepare
+from footlab.sim.lqr import cores
+
+# What one lab worker (one core) holds in real time with room to spare: benchmarks/sessions.py
+# measures it (README, "Lab capacity"); --max-sessions defaults to this many per lab worker.
+SESSIONS_PER_WORKER = 20
 
 CHUNK = 500  # designs per vectorised call in a batch; also the progress-bar step
 
@@ -67,6 +71,19 @@ def _sessions(text: str) -> int:
     return n
 
 
+def _count(what: str, most: int):
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = 0
+        if not 1 <= n <= most:
+            raise argparse.ArgumentTypeError(f"expected a number of {what} from 1 to {most}; got {text!r}")
+        return n
+
+    return parse
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="footlab", description="Browser lab for 'Coordinating Feet in Bipedal Balance'."
@@ -82,13 +99,34 @@ def _parser() -> argparse.ArgumentParser:
         "--lab-port",
         type=_port,
         default=0,
-        help="loopback port of the lab's internal viser server, proxied at /lab/ (default: a free one)",
+        help="loopback port of the first lab worker's viser server (the n-th uses this + n), "
+        "proxied at /lab/ (default: free ones)",
+    )
+    serve.add_argument(
+        "--lab-workers",
+        type=_count("lab workers", 64),
+        default=None,
+        help=f"processes that run the live lab sessions (default: one per core, here {cores()})",
+    )
+    serve.add_argument(
+        "--api-workers",
+        type=_count("API workers", 64),
+        default=None,
+        help=f"processes that serve the REST API and the pages (default: one per core, here {cores()})",
     )
     serve.add_argument(
         "--max-sessions",
         type=_sessions,
-        default=16,
-        help="live lab sessions at most; more visitors get a 'lab is full' message (default: 16)",
+        default=None,
+        help=f"live lab sessions at most, in total; more visitors get a 'lab is full' message "
+        f"(default: {SESSIONS_PER_WORKER} per lab worker, what one holds in real time)",
+    )
+    serve.add_argument(
+        "--allowed-origins",
+        default=None,
+        metavar="URL,...",
+        help="other sites whose pages may open the lab's WebSocket (default: FOOTLAB_CORS_ORIGINS; "
+        "the lab's own origin always may)",
     )
 
     d = sub.add_parser("design", help="design gains and print the JSON of POST /api/design")
@@ -202,16 +240,23 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
 
 
 def _serve(args: argparse.Namespace) -> None:
-    import uvicorn
+    from footlab.server.serve import ServeSettings, run
 
-    from footlab.server.app import create_app
-    from footlab.server.lab import LabConfig
-
-    app = create_app(lab=LabConfig(port=args.lab_port, max_sessions=args.max_sessions))
+    labs = args.lab_workers or cores()
+    settings = ServeSettings(
+        host=args.host,
+        port=args.port,
+        lab_workers=labs,
+        api_workers=args.api_workers or cores(),
+        max_sessions=args.max_sessions or SESSIONS_PER_WORKER * labs,
+        allowed_origins=tuple(o.strip() for o in (args.allowed_origins or "").split(",") if o.strip()),
+    )
+    if settings.max_sessions < labs:
+        raise InputError(f"--max-sessions ({settings.max_sessions}) must be at least --lab-workers ({labs})")
     # The designer's compiled kernels, built on the first start after an install and cached
-    # on disk by numba after that, so that no request waits for a compile: the two-foot
-    # cases' here before listening, the other foot counts' (~30 s the first time) by a
-    # child process in the background.
+    # on disk by numba after that, so that no request waits for a compile (and the workers
+    # load them from the cache): the two-foot cases' here before listening, the other foot
+    # counts' by a child process in the background.
     _prepare_timed("the two-foot cases", [2])
     others = [f for f in range(1, MAX_FEET + 1) if f != 2]
     threading.Thread(
@@ -220,33 +265,17 @@ def _serve(args: argparse.Namespace) -> None:
         name="footlab-compile",
         daemon=True,
     ).start()
-    # What is loaded now (numpy, scipy, MuJoCo, viser, FastAPI, the app: ~80k objects) lives
-    # as long as the process. Frozen, the garbage collector no longer walks it on every full
-    # pass: those passes took 35-75 ms, about once a second at 1000 requests/s, and stalled
-    # every request in flight (the p99 of benchmarks/load.py); now they take ~4 ms.
-    gc.collect()
-    gc.freeze()
-    # WebSocket pings every 2 s, 3 s to answer: a lab tab whose network vanished (no close
-    # frame) is dropped, and its session freed, within 5 s. No permessage-deflate: viser
-    # zstd-compresses its messages' structure itself, the rest is float arrays, and
-    # deflating every lab frame (~2.5 MB/s with 20 sessions) cost a quarter of a core
-    # (benchmarks/sessions.py, 20 sessions: 0.98 -> 0.73 cores). HTTP parsed by httptools
-    # (C), not h11 (pure Python): ~0.1 ms less server CPU per request (benchmarks/load.py).
-    uvicorn.run(
-        app,
-        host=args.host,
-        port=args.port,
-        http="httptools",
-        ws_ping_interval=2.0,
-        ws_ping_timeout=3.0,
-        ws_per_message_deflate=False,
-    )
+    run(settings, lab_port=args.lab_port)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "serve":
-        _serve(args)
+        try:
+            _serve(args)
+        except (InputError, FootlabError) as e:
+            print(f"footlab serve: error: {e}", file=sys.stderr)
+            return 2
         return 0
     if args.command == "reproduce":
         from footlab.server.report import reproduce  # matplotlib and MuJoCo load only for this command

@@ -9,17 +9,15 @@ collected from both and sent in one ``client.atomic()``.
 
 from __future__ import annotations
 
+import asyncio
 import logging
+import secrets
 import threading
-from dataclasses import dataclass
-
-from fastapi import APIRouter, Request
 
 from footlab.server.gui import Panels
 from footlab.server.scene import Scene
-from footlab.server.scheduler import CapacityError, SessionRegistry
+from footlab.server.scheduler import CapacityError, SessionRegistry, full_message
 from footlab.server.session import LabSession
-from footlab.sim.checks import FootlabError
 
 log = logging.getLogger("footlab.lab")
 
@@ -60,11 +58,23 @@ class LabView:
 
 
 class Lab:
-    """The viser server of the lab and its sessions (owned by the app's lifespan)."""
+    """One lab worker's viser server and its sessions.
 
-    def __init__(self, max_sessions: int = 16, host: str = "127.0.0.1", port: int = 0) -> None:
+    A browser reaches it only through the app's proxy, which reserves a place first
+    (``registry.reserve``) and then opens the WebSocket at ``/s/<token>``; the proxy opens
+    ``/full`` for a browser it has no place for, which gets the "lab is full" page and close
+    code 1013. Anything else (a direct connection to the loopback port) is refused with 1008.
+    Session ids are ``<worker>-<boot>-<client>``: the worker's index, a tag of this start
+    (a restarted worker reuses client numbers) and viser's client id.
+    """
+
+    def __init__(
+        self, max_sessions: int = 16, host: str = "127.0.0.1", port: int = 0, index: int = 0
+    ) -> None:
         import viser
 
+        self.index = index
+        self.boot = secrets.token_hex(2)
         self.registry = SessionRegistry(max_sessions)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(show_logo=False)
@@ -81,19 +91,29 @@ class Lab:
     def port(self) -> int:
         return self.server.get_port()
 
+    def sid(self, cid: int) -> str:
+        return f"{self.index}-{self.boot}-{cid}"
+
     def _connect(self, client) -> None:
         cid = client.client_id
         if cid not in self.server.get_clients():  # gone before we began: build nothing
             return
+        path = request_path(self.server, cid)
+        if path.startswith(FULL_PATH):  # + the whole lab's cap
+            cap = path[len(FULL_PATH) :]
+            self._refuse(client, TRY_AGAIN_LATER, full_message(int(cap) if cap.isdigit() else 0), page=True)
+            return
+        if not path.startswith(SESSION_PATH):
+            self._refuse(client, POLICY, "connect through footlab's /lab/ page")
+            return
         with self._lock:
             self._building.add(cid)
         try:
-            session = self.registry.open(f"c{cid}", start=False)
+            session = self.registry.open(self.sid(cid), start=False, token=path[len(SESSION_PATH) :])
         except CapacityError as e:
             with self._lock:
                 self._building.discard(cid)
-            client.gui.add_markdown(f"## The lab is full\n\n{e}")
-            client.add_notification("The lab is full", str(e), color="red")
+            self._refuse(client, TRY_AGAIN_LATER, str(e), page=True)
             return
         try:
             view = LabView(client, session)
@@ -118,6 +138,15 @@ class Lab:
         else:
             self.registry.close(session.sid)
 
+    def _refuse(self, client, code: int, message: str, page: bool = False) -> None:
+        """Tell this browser why (``page``: on the page, where viser's client keeps it shown
+        while it retries) and close its WebSocket with ``code``."""
+        if page:
+            client.gui.add_markdown(f"## The lab is full\n\n{message}")
+            client.add_notification("The lab is full", message, color="red")
+            client.flush()
+        close_client(self.server, client.client_id, code, message, delay=0.5 if page else 0.0)
+
     def _disconnect(self, client) -> None:
         cid = client.client_id
         with self._lock:
@@ -125,44 +154,42 @@ class Lab:
             view = self.views.pop(cid, None)
             if view is not None:
                 view.closed = True
-        self.registry.close(f"c{cid}")
+        self.registry.close(self.sid(cid))
 
     def stop(self) -> None:
         self.registry.close_all()
         self.server.stop()
 
 
-@dataclass(frozen=True)
-class LabConfig:
-    """How an app runs its lab (``create_app(lab=...)``)."""
-
-    enabled: bool = True
-    port: int = 0  # loopback port of the viser server; 0: a free one
-    max_sessions: int = 16
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.port, int) or not 0 <= self.port <= 65535:
-            raise FootlabError(f"lab port must be from 0 to 65535; got {self.port!r}")
-        if not isinstance(self.max_sessions, int) or self.max_sessions < 1:
-            raise FootlabError(f"max sessions must be an integer >= 1; got {self.max_sessions!r}")
+# The paths the proxy opens on a worker's viser server (viser serves its WebSocket on any path).
+SESSION_PATH = "/s/"  # + a reservation token
+FULL_PATH = "/full/"  # + the whole lab's cap
+TRY_AGAIN_LATER = 1013  # WebSocket close codes
+POLICY = 1008
+CLOSE_REASON_BYTES = 123  # a close frame's reason is at most 123 bytes of UTF-8
 
 
-def start_lab(config: LabConfig | None = None) -> Lab | None:
-    """Start the lab's viser server on loopback (None if the config disables the lab)."""
-    config = config or LabConfig()
-    if not config.enabled:
-        return None
-    return Lab(config.max_sessions, host="127.0.0.1", port=config.port)
+def close_reason(text: str) -> str:
+    """``text`` cut to what a close frame can carry (bytes, whole characters)."""
+    return text.encode()[:CLOSE_REASON_BYTES].decode(errors="ignore")
 
 
-router = APIRouter(prefix="/api/lab", tags=["lab"])
+def request_path(server, cid: int) -> str:
+    """The path a viser client's WebSocket was opened at ('' if unknown). viser keeps the
+    connection privately (viser 1.1); tests/test_lab_workers.py checks this still works."""
+    conn = getattr(server._websock_server, "_live_connections", {}).get(cid)
+    request = getattr(conn, "request", None)
+    return str(getattr(request, "path", "") or "").partition("?")[0]
 
 
-@router.get("/sessions")
-def sessions(request: Request) -> dict:
-    """The live lab sessions: count, cap, and per session its case, sim time, real-time
-    factor (sim seconds per wall second, over the time scale asked for) and scene rate."""
-    lab: Lab | None = getattr(request.app.state, "lab", None)
-    if lab is None:
-        return {"count": 0, "cap": 0, "sessions": [], "running": False}
-    return {**lab.registry.info(), "running": True}
+def close_client(server, cid: int, code: int, reason: str, delay: float = 0.0) -> None:
+    """Close one viser client's WebSocket with ``code`` (viser 1.1 has no public call for it)."""
+    ws = server._websock_server
+    conn, loop = getattr(ws, "_live_connections", {}).get(cid), ws._background_event_loop
+    if conn is None or loop is None:
+        return
+
+    def close() -> None:
+        asyncio.ensure_future(conn.close(code, close_reason(reason)))
+
+    loop.call_soon_threadsafe(loop.call_later, delay, close)

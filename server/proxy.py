@@ -1,33 +1,49 @@
-"""A small reverse proxy: the app's /lab/ (HTTP and WebSocket) to the viser server on loopback.
+"""The app's /lab/: HTTP and WebSocket relayed to the lab workers' viser servers on loopback.
 
-viser is not ASGI: it serves its client page and its WebSocket on a port of its own. So
-that a deployment has one public port, the app forwards
+viser is not ASGI: it serves its client page and its WebSocket on a port of its own, and the
+lab runs in worker processes (``server.labworker``). So that a deployment has one public
+port, the app forwards
 
-- ``GET /lab/<path>`` to ``http://127.0.0.1:<lab port>/<path>``, passing the body through
-  undecoded (viser gzips its 800 KB page), and
-- the WebSocket at ``/lab`` (the viser client connects to its page's URL without the
-  trailing slash) to ``ws://127.0.0.1:<lab port>/``, passing the subprotocol the browser
-  offers (``viser-v<version>``: viser refuses a connection without it) and the one the
-  server selects, every binary and text frame both ways, and the close code and reason
-  (viser's version-mismatch close, 1002, reaches the browser).
+- ``GET /lab/<path>`` to any live worker (they all serve the same client page), streaming
+  the body through undecoded (viser gzips its 800 KB page);
+- the WebSocket at ``/lab`` (viser's client connects to its page's URL without the trailing
+  slash): the proxy reserves a place on the least loaded worker (``LabCluster.place``), then
+  relays every frame both ways, with the subprotocol the browser offers (``viser-v<version>``:
+  viser refuses a connection without it), and the close code and reason.
 
-A visitor beyond the session cap gets a clear 503 page instead of the client, and the
-WebSocket path refuses with close code 1013 ("try again later") and the same message.
-The upstream is found through ``app.state.lab`` (a ``server.lab.Lab`` with ``port`` and
-``registry``), set by the app's lifespan; without it the lab answers 503.
+What a visitor sees when something is wrong:
+- the lab full: a 503 page for the page itself; a WebSocket that arrives when every place
+  is taken is connected to a worker's "full" page (the message stays on screen while viser's
+  client retries every second, and a place that frees up is taken by the next retry) and
+  closed with 1013 ("try again later");
+- a worker that dies or is restarted: its browsers' WebSockets are closed with 1002 and a
+  message saying so (the only close code whose reason viser's client shows); the client
+  reconnects by itself and is placed on a live worker, with a fresh session;
+- a browser message over ``MAX_MESSAGE`` bytes: close 1009 (no GUI message needs more than
+  a few KiB); a WebSocket that sends nothing within ``HELLO_TIMEOUT`` s (viser's client
+  sends its camera at once): closed, so idle sockets cannot pile up;
+- an ``Origin`` that is not this app's own (or one listed in FOOTLAB_CORS_ORIGINS /
+  ``--allowed-origins``): refused (HTTP 403), so another site's page cannot drive a
+  visitor's lab (cross-site WebSocket hijacking);
+- a control character in a /lab/ path: 400; an upstream that does not answer: 502 naming it.
 """
 
 from __future__ import annotations
 
 import html
 import logging
+from urllib.parse import urlsplit
 
 import anyio
 import httpx
 import websockets
 from fastapi import APIRouter, Request, WebSocket
-from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
+from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
+from starlette.background import BackgroundTask
 from starlette.websockets import WebSocketDisconnect
+
+from footlab.server.lab import FULL_PATH, SESSION_PATH, close_reason
+from footlab.server.labcluster import LabCluster, LabFull
 
 log = logging.getLogger("footlab.proxy")
 
@@ -40,14 +56,26 @@ PASS_REQUEST = (
     "if-none-match",
     "if-modified-since",
 )
-PASS_RESPONSE = ("content-type", "content-encoding", "cache-control", "etag", "last-modified")
+PASS_RESPONSE = (
+    "content-type",
+    "content-encoding",
+    "content-length",
+    "cache-control",
+    "etag",
+    "last-modified",
+)
 TIMEOUT = 10.0  # s for the upstream to answer
 CLOSE_TIMEOUT = 2.0  # s for the upstream's closing handshake; then the connection is dropped
-TRY_AGAIN_LATER = 1013  # WebSocket close code: the service is overloaded
-CLOSE_REASON_LIMIT = 120  # bytes: a close frame's reason must fit in 123
+HELLO_TIMEOUT = 10.0  # s a browser's WebSocket may stay silent before its first message
+MAX_MESSAGE = 64 * 1024  # bytes a browser message may have
+TRY_AGAIN_LATER, TOO_BIG, GOING_AWAY, INTERNAL = 1013, 1009, 1001, 1011
+RESTARTED = 1002  # the one close code whose reason viser's client shows (as a notification)
+WORKER_GONE = (
+    "The lab's worker for this session stopped (it is restarted); reconnecting gives you a fresh session."
+)
 
 
-def _lab(app):
+def _lab(app) -> LabCluster | None:
     return getattr(app.state, "lab", None)
 
 
@@ -61,6 +89,10 @@ def full_page(message: str) -> str:
     )
 
 
+def _has_control_characters(text: str) -> bool:
+    return any(ord(c) < 0x20 or ord(c) == 0x7F for c in text)
+
+
 router = APIRouter(include_in_schema=False)
 
 
@@ -71,27 +103,58 @@ def lab_root() -> RedirectResponse:
 
 @router.api_route(PREFIX + "/{path:path}", methods=["GET", "HEAD"])
 async def lab_http(request: Request, path: str) -> Response:
+    if _has_control_characters(path):
+        return JSONResponse({"detail": "a /lab/ path may not contain control characters"}, status_code=400)
     lab = _lab(request.app)
-    if lab is None:
+    port = None if lab is None else await lab.any_port()
+    if lab is None or port is None:
         return JSONResponse({"detail": "the lab is not running on this server"}, status_code=503)
-    if path in ("", "index.html") and lab.registry.full:
-        return HTMLResponse(full_page(lab.registry.full_message()), status_code=503)
-    url = f"http://127.0.0.1:{lab.port}/{path}"
+    if path in ("", "index.html") and await lab.full():
+        return HTMLResponse(full_page(await _full_message(lab)), status_code=503)
     headers = {k: v for k, v in request.headers.items() if k.lower() in PASS_REQUEST}
+    client: httpx.AsyncClient = request.app.state.http
     try:
-        async with httpx.AsyncClient(timeout=TIMEOUT) as client:
-            # viser's server speaks GET only (websockets' HTTP parser); HEAD is a GET without the body.
-            req = client.build_request("GET", url, params=request.query_params, headers=headers)
-            r = await client.send(req, stream=True)
-            try:
-                body = b"".join([chunk async for chunk in r.aiter_raw()])  # raw: keep the gzip
-            finally:
-                await r.aclose()
+        # viser's server speaks GET only (websockets' HTTP parser); HEAD is a GET without the body.
+        req = client.build_request(
+            "GET",
+            f"http://127.0.0.1:{port}/{path}",
+            params=request.query_params,
+            headers=headers,
+            timeout=TIMEOUT,
+        )
+        r = await client.send(req, stream=True)
+    except httpx.InvalidURL as e:
+        return JSONResponse({"detail": f"not a valid /lab/ path: {e}"}, status_code=400)
     except httpx.HTTPError as e:
-        log.warning("lab proxy: upstream %s failed: %s", url, e)
-        return JSONResponse({"detail": "the lab server did not answer; try again"}, status_code=502)
+        log.warning("lab proxy: upstream %s failed: %s", req.url, e)
+        return JSONResponse(
+            {"detail": f"the lab server did not answer ({type(e).__name__}); try again"}, status_code=502
+        )
     out = {k: v for k, v in r.headers.items() if k.lower() in PASS_RESPONSE}
-    return Response(body if request.method == "GET" else b"", status_code=r.status_code, headers=out)
+    if request.method == "HEAD":
+        await r.aclose()
+        return Response(b"", status_code=r.status_code, headers=out)
+    # raw: viser's gzip passes through as it is; the upstream is closed when the body is sent
+    return StreamingResponse(
+        r.aiter_raw(), status_code=r.status_code, headers=out, background=BackgroundTask(r.aclose)
+    )
+
+
+async def _full_message(lab: LabCluster) -> str:
+    from footlab.server.scheduler import full_message
+
+    return full_message(await lab.cap())
+
+
+def origin_allowed(websocket: WebSocket) -> bool:
+    """The page's own origin (the Host it was served from), or one the operator listed."""
+    origin = websocket.headers.get("origin")
+    if origin is None:  # not a browser (a browser always sends Origin on a WebSocket)
+        return True
+    if origin in websocket.app.state.allowed_origins:
+        return True
+    host = websocket.headers.get("host", "")
+    return bool(host) and urlsplit(origin).netloc.lower() == host.lower()
 
 
 def _close_code(code: int | None) -> int:
@@ -104,17 +167,37 @@ def _close_code(code: int | None) -> int:
 @router.websocket(PREFIX)
 @router.websocket(PREFIX + "/")
 async def lab_ws(websocket: WebSocket) -> None:
+    if not origin_allowed(websocket):
+        log.info("lab proxy: refused a WebSocket from origin %r", websocket.headers.get("origin", "")[:100])
+        await websocket.close(code=1008)  # before accept: the browser gets HTTP 403
+        return
     lab = _lab(websocket.app)
     if lab is None:
-        await _refuse(websocket, 1011, "the lab is not running on this server")
+        await _refuse(websocket, INTERNAL, "the lab is not running on this server")
         return
-    if lab.registry.full:
-        await _refuse(websocket, TRY_AGAIN_LATER, lab.registry.full_message())
+    try:
+        placed = await lab.place()
+    except LabFull as e:
+        port = await lab.any_port() if e.running else None
+        if port is None:
+            await _refuse(websocket, TRY_AGAIN_LATER, e.message)
+            return
+        # the worker shows the "full" page, then closes with 1013
+        await relay(websocket, f"ws://127.0.0.1:{port}{FULL_PATH}{await lab.cap()}")
         return
+    try:
+        await relay(websocket, f"ws://127.0.0.1:{placed.viser_port}{SESSION_PATH}{placed.token}")
+    finally:  # a browser that left (or was refused) before its session opened frees its place
+        with anyio.CancelScope(shield=True):
+            await lab.release(placed)
+
+
+async def relay(websocket: WebSocket, url: str) -> None:
+    """Connect ``url`` with the browser's subprotocols, accept the browser, pipe both ways."""
     offered = list(websocket.scope.get("subprotocols") or [])
     try:
         upstream = await websockets.connect(
-            f"ws://127.0.0.1:{lab.port}/",
+            url,
             subprotocols=offered or None,
             max_size=None,  # viser sends its whole scene at once
             max_queue=None,  # never stop reading: the closing handshake must not wait behind frames
@@ -122,9 +205,9 @@ async def lab_ws(websocket: WebSocket) -> None:
             open_timeout=TIMEOUT,
             ping_interval=None,  # loopback; the browser side is watched by uvicorn's pings
         )
-    except (OSError, websockets.InvalidHandshake, TimeoutError) as e:
+    except (OSError, websockets.InvalidHandshake, websockets.InvalidURI, TimeoutError) as e:
         log.warning("lab proxy: cannot reach the lab websocket: %s", e)
-        await _refuse(websocket, 1011, "the lab server did not answer")
+        await _refuse(websocket, INTERNAL, "the lab server did not answer")
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
     await pipe(websocket, upstream)
@@ -135,24 +218,38 @@ async def _refuse(websocket: WebSocket, code: int, reason: str) -> None:
     accepting is a bare HTTP 403)."""
     offered = websocket.scope.get("subprotocols") or []
     await websocket.accept(subprotocol=offered[0] if offered else None)
-    await websocket.close(code=code, reason=reason.encode()[:CLOSE_REASON_LIMIT].decode(errors="ignore"))
+    await websocket.close(code=code, reason=close_reason(reason))
 
 
 async def pipe(websocket: WebSocket, upstream) -> None:
     """Forward frames both ways until either side closes; then close the other side with
-    the same code and reason. The upstream is closed even if the app is cancelled."""
-    lost = (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError, OSError)
+    the same code and reason (or say why the proxy closed it). The upstream is closed even
+    if the app is cancelled."""
+    lost = (websockets.ConnectionClosed, WebSocketDisconnect, OSError)
+    ours: tuple[int, str] | None = None  # a close the proxy decided on: (code, reason)
 
     async with anyio.create_task_group() as tg:
 
         async def browser_to_lab() -> None:
+            nonlocal ours
             try:
+                first = True
                 while True:
-                    msg = await websocket.receive()
+                    with anyio.move_on_after(HELLO_TIMEOUT if first else None) as quiet:
+                        msg = await websocket.receive()
+                    if quiet.cancelled_caught:
+                        ours = (GOING_AWAY, "no message from the browser; closed")
+                        return
+                    first = False
                     if msg["type"] == "websocket.disconnect":
                         return
                     data = msg.get("bytes")
-                    await upstream.send(data if data is not None else msg.get("text", ""))
+                    if data is None:
+                        data = msg.get("text") or ""
+                    if len(data) > MAX_MESSAGE:
+                        ours = (TOO_BIG, f"message of {len(data)} bytes; the limit is {MAX_MESSAGE}")
+                        return
+                    await upstream.send(data)
             except lost:
                 pass
             finally:
@@ -178,9 +275,15 @@ async def pipe(websocket: WebSocket, upstream) -> None:
         await upstream.close()
     if scope.cancelled_caught:
         upstream.transport.abort()
-    if upstream_closed:
-        try:
-            reason = (upstream.close_reason or "")[:CLOSE_REASON_LIMIT]
-            await websocket.close(code=_close_code(upstream.close_code), reason=reason)
-        except lost:  # the browser left meanwhile
-            pass
+    if ours is not None:
+        code, reason = ours
+    elif upstream_closed and upstream.close_code in (1006, INTERNAL) and not upstream.close_reason:
+        code, reason = RESTARTED, WORKER_GONE  # the worker died: no closing handshake
+    elif upstream_closed:
+        code, reason = _close_code(upstream.close_code), upstream.close_reason or ""
+    else:
+        return
+    try:
+        await websocket.close(code=code, reason=close_reason(reason))
+    except (*lost, RuntimeError):  # the browser left meanwhile, or its socket is already closed
+        pass

@@ -12,6 +12,7 @@ and carries on, and the others never notice.
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 import time
 from collections import deque
@@ -21,6 +22,8 @@ from footlab.server.session import MAX_TICK_SIM, LabSession
 from footlab.sim.checks import FootlabError
 
 log = logging.getLogger("footlab.lab")
+
+RESERVATION_TTL = 15.0  # s a reserved place waits for its browser's WebSocket
 
 
 class CapacityError(FootlabError):
@@ -153,9 +156,21 @@ class Scheduler(threading.Thread):
             self.stop_event.wait(max(0.0, deadline - now))
 
 
+def full_message(cap: int) -> str:
+    """What a visitor beyond the cap reads (``cap``: the whole lab's)."""
+    return (
+        f"The lab is full: all {cap} sessions are in use. "
+        "Please try again in a minute (a session is freed as soon as its tab closes)."
+    )
+
+
 class SessionRegistry:
-    """The live sessions of one server, at most ``cap``, run by ``workers`` scheduler
-    threads (started with the first session, stopped with ``close_all``). Thread-safe."""
+    """The live sessions of one lab worker, at most ``cap``, run by one ``Scheduler`` thread
+    (started with the first session, stopped with ``close_all``). Thread-safe.
+
+    The cap is enforced here, atomically: ``reserve`` hands out a token for a place (the
+    proxy reserves before it connects a browser), and ``open`` with that token fills it.
+    Sessions, sessions being built and unexpired tokens together never exceed ``cap``."""
 
     def __init__(
         self,
@@ -163,59 +178,78 @@ class SessionRegistry:
         factory: Callable[[str], LabSession] | None = None,
         scene_hz: float = 32.0,
         plot_hz: float = 10.0,
-        workers: int = 1,
     ) -> None:
         if not isinstance(cap, int) or isinstance(cap, bool) or cap < 1:
             raise FootlabError(f"max sessions must be an integer >= 1; got {cap!r}")
         self.cap = cap
         self.factory = factory or LabSession
-        self.scene_hz, self.plot_hz, self.workers = scene_hz, plot_hz, max(1, int(workers))
+        self.scene_hz, self.plot_hz = scene_hz, plot_hz
         self._lock = threading.Lock()
         self._sessions: dict[str, tuple[LabSession, Ticker | None]] = {}
-        self._reserved = 0  # sessions being built (outside the lock: a BipedSim takes ~0.2 s)
-        self._schedulers: list[Scheduler] = []
-        self._where: dict[str, Scheduler] = {}
+        self._building = 0  # sessions being built (outside the lock: a BipedSim takes ~0.2 s)
+        self._tokens: dict[str, float] = {}  # reservation -> monotonic expiry
+        self._scheduler: Scheduler | None = None
 
     def full_message(self) -> str:
-        return (
-            f"The lab is full: all {self.cap} sessions are in use. "
-            "Please try again in a minute (a session is freed as soon as its tab closes)."
-        )
+        return full_message(self.cap)
+
+    def _taken(self) -> int:
+        """Places in use (under self._lock): sessions, builds and live reservations."""
+        now = time.monotonic()
+        for token in [t for t, end in self._tokens.items() if end <= now]:
+            del self._tokens[token]
+        return len(self._sessions) + self._building + len(self._tokens)
 
     @property
     def full(self) -> bool:
         with self._lock:
-            return len(self._sessions) + self._reserved >= self.cap
+            return self._taken() >= self.cap
+
+    def reserve(self, ttl: float = RESERVATION_TTL) -> str:
+        """A token for one place, valid ``ttl`` s; ``CapacityError`` when full."""
+        with self._lock:
+            if self._taken() >= self.cap:
+                raise CapacityError(self.full_message())
+            token = secrets.token_urlsafe(12)
+            self._tokens[token] = time.monotonic() + ttl
+            return token
+
+    def release(self, token: str) -> bool:
+        """Give back a reserved place that was not used (its browser went away first)."""
+        with self._lock:
+            return self._tokens.pop(token, None) is not None
 
     def open(
-        self, sid: str, render: Callable[[LabSession, bool], None] | None = None, start: bool = True
+        self,
+        sid: str,
+        render: Callable[[LabSession, bool], None] | None = None,
+        start: bool = True,
+        token: str | None = None,
     ) -> LabSession:
-        """A new session ``sid``, running (unless ``start=False``); ``CapacityError`` when full."""
+        """A new session ``sid``, running (unless ``start=False``), in the place ``token``
+        reserved (None: a free place); ``CapacityError`` when full or the token is not valid."""
         with self._lock:
             if sid in self._sessions:
                 raise FootlabError(f"session {sid!r} exists already")
-            if len(self._sessions) + self._reserved >= self.cap:
+            taken = self._taken()
+            if token is not None:
+                if self._tokens.pop(token, None) is None:
+                    raise CapacityError(
+                        "this place in the lab expired or was never reserved; reload the page"
+                    )
+            elif taken >= self.cap:
                 raise CapacityError(self.full_message())
-            self._reserved += 1
+            self._building += 1
         try:
             session = self.factory(sid)
         finally:
             with self._lock:
-                self._reserved -= 1
+                self._building -= 1
         with self._lock:
             self._sessions[sid] = (session, None)
         if start:
             self.start(sid, render)
         return session
-
-    def _scheduler(self) -> Scheduler:
-        """The least loaded scheduler (under self._lock)."""
-        if len(self._schedulers) < self.workers:
-            sch = Scheduler(f"lab-scheduler-{len(self._schedulers)}", self.scene_hz, self.plot_hz)
-            sch.start()
-            self._schedulers.append(sch)
-            return sch
-        return min(self._schedulers, key=len)
 
     def start(self, sid: str, render: Callable[[LabSession, bool], None] | None = None) -> None:
         """Run a session opened with ``start=False``: its physics and ``render`` hook."""
@@ -227,9 +261,10 @@ class SessionRegistry:
                 raise FootlabError(f"session {sid!r} runs already")
             ticker = Ticker(session, render)
             self._sessions[sid] = (session, ticker)
-            sch = self._scheduler()
-            self._where[sid] = sch
-            sch.add(ticker)
+            if self._scheduler is None:
+                self._scheduler = Scheduler("lab-scheduler", self.scene_hz, self.plot_hz)
+                self._scheduler.start()
+            self._scheduler.add(ticker)
 
     def get(self, sid: str) -> LabSession | None:
         with self._lock:
@@ -241,7 +276,7 @@ class SessionRegistry:
         hook is not running and will not be called again."""
         with self._lock:
             entry = self._sessions.pop(sid, None)
-            sch = self._where.pop(sid, None)
+            sch = self._scheduler
         if entry is None:
             return False
         if entry[1] is not None and sch is not None:
@@ -249,14 +284,14 @@ class SessionRegistry:
         return True
 
     def close_all(self) -> None:
-        """Close every session and stop the scheduler threads (server shutdown)."""
+        """Close every session and stop the scheduler thread (server shutdown)."""
         with self._lock:
             sids = list(self._sessions)
         for sid in sids:
             self.close(sid)
         with self._lock:
-            schedulers, self._schedulers = self._schedulers, []
-        for sch in schedulers:
+            sch, self._scheduler = self._scheduler, None
+        if sch is not None:
             sch.stop()
 
     def __len__(self) -> int:
@@ -268,9 +303,10 @@ class SessionRegistry:
             return list(self._sessions)
 
     def info(self) -> dict:
-        """What GET /api/lab/sessions reports."""
+        """This registry's part of GET /api/lab/sessions."""
         with self._lock:
             entries = list(self._sessions.items())
+            reserved = len(self._tokens) + self._building
         sessions = []
         for sid, (s, ticker) in entries:
             rtf, rate = ticker.rates() if ticker is not None else (None, None)
@@ -289,4 +325,4 @@ class SessionRegistry:
                     "age": round(time.monotonic() - s.created, 2),
                 }
             )
-        return {"count": len(sessions), "cap": self.cap, "sessions": sessions}
+        return {"count": len(sessions), "cap": self.cap, "reserved": reserved, "sessions": sessions}

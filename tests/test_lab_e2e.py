@@ -18,7 +18,7 @@ import pytest
 from live_server import live_server
 
 from footlab.server.app import create_app
-from footlab.server.lab import LabConfig
+from footlab.server.labcluster import LabConfig
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"

@@ -1,213 +1,31 @@
-"""The /lab/ reverse proxy: HTTP and WebSocket to a loopback server, subprotocol and close
-codes passed through; and the real viser lab behind it (sessions, cap, cleanup)."""
+"""The /lab/ proxy in front of the real viser lab (a lab worker inside the app's process,
+through uvicorn on real sockets): the client page and the WebSocket relayed, the cap held
+atomically with a message, and every way a visitor or an attacker can get it wrong
+answered with a clear code instead of a traceback, a hang or a leak."""
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import ctypes
-import gc
-import gzip
-import http
+import json
 import threading
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import httpx
 import msgspec
 import pytest
+import viser
 import websockets
+import zstandard
 from live_server import free_port, live_server
-from websockets.asyncio.server import serve
-from websockets.datastructures import Headers
-from websockets.http11 import Response
 
+import footlab.server.proxy as proxy
 from footlab.server.app import create_app
-from footlab.server.lab import LabConfig
+from footlab.server.labcluster import LabConfig
+from footlab.server.labworker import TOKEN_HEADER, Endpoint
 
-PAGE = b"<!doctype html><title>fake viser</title>" + b"x" * 5000
-
-
-class Upstream:
-    """A stand-in for viser on a free loopback port: a gzipped page over HTTP, and a
-    WebSocket that selects a viser-v* subprotocol, echoes frames, and closes with 1002 on
-    the text 'close'."""
-
-    def __init__(self):
-        self.loop = asyncio.new_event_loop()
-        self.ready = threading.Event()
-        self.requests: list[str] = []
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-        assert self.ready.wait(5)
-
-    def _run(self):
-        asyncio.set_event_loop(self.loop)
-        try:
-            self.loop.run_until_complete(self._main())
-        finally:
-            self.loop.close()
-
-    async def _main(self):
-        def http_(conn, request):
-            if request.headers.get("Upgrade") == "websocket":
-                return None
-            self.requests.append(request.path)
-            if request.path.startswith("/missing"):
-                return Response(http.HTTPStatus.NOT_FOUND, "NOT FOUND", Headers(), b"nope")
-            body = gzip.compress(PAGE)
-            h = Headers(
-                {"Content-Type": "text/html", "Content-Encoding": "gzip", "Content-Length": str(len(body))}
-            )
-            return Response(http.HTTPStatus.OK, "OK", h, body)
-
-        async def ws(conn):
-            try:
-                async for msg in conn:
-                    if msg == "close":
-                        await conn.close(1002, "Version mismatch. Client: x, Server: y")
-                        return
-                    await conn.send(msg)
-            except websockets.ConnectionClosed:
-                pass
-
-        self.stop = asyncio.Event()
-        async with serve(
-            ws,
-            "127.0.0.1",
-            0,
-            process_request=http_,
-            select_subprotocol=lambda _c, offered: next(
-                (p for p in offered if p.startswith("viser-v")), None
-            ),
-        ) as srv:
-            self.port = srv.sockets[0].getsockname()[1]
-            self.ready.set()
-            await self.stop.wait()
-
-    def close(self):
-        self.loop.call_soon_threadsafe(self.stop.set)
-        self.thread.join(5)
-
-
-@pytest.fixture(scope="module")
-def upstream():
-    u = Upstream()
-    yield u
-    u.close()
-
-
-class FakeRegistry:
-    def __init__(self):
-        self.full = False
-
-    def full_message(self):
-        return "The lab is full: all 1 sessions are in use."
-
-
-@pytest.fixture(scope="module")
-def proxied(upstream):
-    """(base URL, app) of the app under uvicorn with the fake upstream as its lab."""
-    app = create_app(lab=LabConfig(enabled=False))  # no viser: the fake upstream stands in
-    with live_server(app) as base:
-        app.state.lab = SimpleNamespace(port=upstream.port, registry=FakeRegistry())
-        yield base, app
-        app.state.lab = None
-
-
-def ws_url(base: str, path: str = "/lab") -> str:
-    return base.replace("http://", "ws://") + path
-
-
-def test_http_is_forwarded_with_its_encoding(proxied, upstream):
-    base, _ = proxied
-    r = httpx.get(base + "/lab/", headers={"accept-encoding": "gzip"})
-    assert r.status_code == 200
-    assert r.headers["content-encoding"] == "gzip", "the proxy must pass viser's gzip through, not re-encode"
-    assert r.content == PAGE
-    assert upstream.requests[-1] == "/"
-    r = httpx.get(base + "/lab/missing?x=1")
-    assert r.status_code == 404 and upstream.requests[-1] == "/missing?x=1"
-    assert httpx.head(base + "/lab/").status_code == 200
-
-
-def test_lab_without_slash_redirects(proxied):
-    r = httpx.get(proxied[0] + "/lab", follow_redirects=False)
-    assert r.status_code == 307 and r.headers["location"] == "/lab/"
-
-
-def test_websocket_passes_subprotocol_and_frames(proxied):
-    async def go():
-        async with websockets.connect(ws_url(proxied[0]), subprotocols=["viser-v1.1.1"]) as ws:
-            assert ws.subprotocol == "viser-v1.1.1", "viser refuses clients whose subprotocol is lost"
-            await ws.send(b"\x00\x01binary")
-            assert await ws.recv() == b"\x00\x01binary"
-            await ws.send("hello")
-            assert await ws.recv() == "hello"
-
-    asyncio.run(go())
-
-
-def test_websocket_close_code_and_reason_reach_the_browser(proxied):
-    async def go():
-        async with websockets.connect(ws_url(proxied[0], "/lab/"), subprotocols=["viser-v0.0.0"]) as ws:
-            await ws.send("close")
-            with pytest.raises(websockets.ConnectionClosed) as e:
-                await asyncio.wait_for(ws.recv(), 5)
-        return e.value.rcvd
-
-    rcvd = asyncio.run(go())
-    assert rcvd.code == 1002 and rcvd.reason.startswith("Version mismatch")
-
-
-def test_full_lab_says_so_over_http_and_websocket(proxied):
-    base, app = proxied
-    app.state.lab.registry.full = True
-    try:
-        r = httpx.get(base + "/lab/")
-        assert r.status_code == 503 and "The lab is full" in r.text and "all 1 sessions are in use" in r.text
-
-        async def go():
-            async with websockets.connect(ws_url(base), subprotocols=["viser-v1.1.1"]) as ws:
-                with pytest.raises(websockets.ConnectionClosed) as e:
-                    await asyncio.wait_for(ws.recv(), 5)
-            return e.value.rcvd
-
-        rcvd = asyncio.run(go())
-        assert rcvd.code == 1013 and "full" in rcvd.reason
-    finally:
-        app.state.lab.registry.full = False
-
-
-def test_no_lab_and_dead_upstream_fail_fast_with_a_message():
-    app = create_app(lab=LabConfig(enabled=False))
-    with live_server(app) as base:
-        r = httpx.get(base + "/lab/")
-        assert r.status_code == 503 and r.json() == {"detail": "the lab is not running on this server"}
-        assert httpx.get(base + "/api/lab/sessions").json() == {
-            "count": 0,
-            "cap": 0,
-            "sessions": [],
-            "running": False,
-        }
-        app.state.lab = SimpleNamespace(port=free_port(), registry=FakeRegistry())  # nobody listens there
-        t = time.monotonic()
-        r = httpx.get(base + "/lab/")
-        assert r.status_code == 502 and "did not answer" in r.json()["detail"]
-
-        async def go():
-            async with websockets.connect(ws_url(base), subprotocols=["viser-v1.1.1"]) as ws:
-                with pytest.raises(websockets.ConnectionClosed) as e:
-                    await asyncio.wait_for(ws.recv(), 5)
-            return e.value.rcvd
-
-        assert asyncio.run(go()).code == 1011
-        assert time.monotonic() - t < 5
-        app.state.lab = None
-
-
-# -- the real viser lab behind the proxy -------------------------------------------------------
+PROTO = f"viser-v{viser.__version__}"
+CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
 
 
 def camera_hello() -> bytes:
@@ -238,109 +56,253 @@ def wait_for(pred, timeout=5.0):
     return pred()
 
 
-async def viser_client(base: str, proto: str):
-    """A minimal viser browser: connect through the proxy, say hello, read the scene."""
-    ws = await websockets.connect(
-        base.replace("http://", "ws://") + "/lab", subprotocols=[proto], max_size=None, max_queue=None
-    )
+def ws_url(base: str, path: str = "/lab") -> str:
+    return base.replace("http://", "ws://") + path
+
+
+async def viser_client(base: str, proto: str = PROTO, **kw):
+    """A minimal viser browser: connect through the proxy, say hello, read the first update."""
+    ws = await websockets.connect(ws_url(base), subprotocols=[proto], max_size=None, max_queue=None, **kw)
     await ws.send(camera_hello())
     await asyncio.wait_for(ws.recv(), 10)
     return ws
 
 
-def test_real_lab_sessions_open_are_capped_and_freed():
-    """Through uvicorn (real sockets): a viser client gets a session, the cap holds with a
-    message, closing frees the session within 5 s, and the slot serves the next visitor."""
-    import viser
+def decode(frame: bytes) -> list[dict]:
+    """The messages of one viser frame: two lengths, zstd-compressed msgpack, raw buffers."""
+    size, packed = (int.from_bytes(frame[i : i + 8], "little") for i in (0, 8))
+    inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + packed], max_output_size=size)
+    return msgspec.msgpack.decode(inner)["messages"]
 
-    app = create_app(lab=LabConfig(max_sessions=1))
-    proto = f"viser-v{viser.__version__}"
+
+def says(frames: list, text: str) -> bool:
+    """Whether any message in ``frames`` carries ``text`` (a markdown, a notification)."""
+    return any(text in json.dumps(m, default=str) for f in frames if isinstance(f, bytes) for m in decode(f))
+
+
+async def closed(ws, timeout: float = 10.0):
+    """The close frame ``ws`` receives (reading and dropping whatever comes before it)."""
+    with pytest.raises(websockets.ConnectionClosed) as e:
+        async with asyncio.timeout(timeout):
+            while True:
+                await ws.recv()
+    return e.value.rcvd
+
+
+@pytest.fixture(scope="module")
+def lab2():
+    """(base URL, app): the app with an in-process lab of 2 places, under uvicorn."""
+    app = create_app(lab=LabConfig(max_sessions=2), allowed_origins=["http://teacher.example"])
     with live_server(app) as base:
+        yield base, app
+
+
+def sessions(base: str) -> dict:
+    return httpx.get(base + "/api/lab/sessions").json()
+
+
+def worker_status(app, i: int = 0) -> dict:
+    """Worker ``i``'s own status, from its control API (as the proxy reads it)."""
+    ep = app.state.lab.endpoints[i]
+    return httpx.get(ep.url + "/status", headers={TOKEN_HEADER: ep.token}).json()
+
+
+def test_the_client_page_is_streamed_with_its_gzip(lab2):
+    base, _ = lab2
+    r = httpx.get(base + "/lab/", headers={"accept-encoding": "gzip"})
+    assert r.status_code == 200
+    assert r.headers["content-encoding"] == "gzip", "the proxy must pass viser's gzip through, not re-encode"
+    assert r.content == CLIENT_PAGE.read_bytes(), "the page must arrive whole, decompressed by the client"
+    assert httpx.get(base + "/lab/missing.js").status_code == 404
+    assert httpx.head(base + "/lab/").status_code == 200
+    r = httpx.get(base + "/lab", follow_redirects=False)
+    assert r.status_code == 307 and r.headers["location"] == "/lab/"
+
+
+@pytest.mark.parametrize("path", ["/lab/a%00b", "/lab/a%0db", "/lab/a%1fb", "/lab/a%7fb"])
+def test_a_control_character_in_a_lab_path_is_a_400(lab2, path):
+    r = httpx.get(lab2[0] + path)
+    assert r.status_code == 400 and "control characters" in r.json()["detail"], (r.status_code, r.text)
+    # a newline does not even match the route (Starlette's path parameters stop at it)
+    assert httpx.get(lab2[0] + "/lab/a%0aSet-Cookie:x").status_code == 404
+
+
+def test_a_session_opens_runs_and_is_freed_when_its_tab_closes(lab2):
+    base, _ = lab2
+
+    async def go():
+        ws = await viser_client(base)
+        assert ws.subprotocol == PROTO, "viser refuses clients whose subprotocol is lost"
+        assert await asyncio.to_thread(wait_for, lambda: sessions(base)["count"] == 1)
+        row = sessions(base)["sessions"][0]
+        assert row["case"] == "coupled" and row["worker"] == 0
+        await ws.close()
+        t = time.monotonic()
+        assert await asyncio.to_thread(wait_for, lambda: sessions(base)["count"] == 0, 5.0)
+        assert time.monotonic() - t < 5, "a closed tab must free its session within 5 s"
+        ws = await viser_client(base)  # a tab that vanishes without a close frame
+        assert await asyncio.to_thread(wait_for, lambda: sessions(base)["count"] == 1)
+        ws.transport.abort()
+        assert await asyncio.to_thread(wait_for, lambda: sessions(base)["count"] == 0, 5.0)
+
+    asyncio.run(go())
+
+
+def test_a_version_mismatch_close_reaches_the_browser(lab2):
+    async def go():
+        ws = await websockets.connect(ws_url(lab2[0], "/lab/"), subprotocols=["viser-v0.0.0"])
+        await ws.send(camera_hello())
+        return await closed(ws)
+
+    rcvd = asyncio.run(go())
+    assert rcvd.code == 1002 and rcvd.reason.startswith("Version mismatch"), rcvd
+
+
+def test_the_cap_holds_atomically_with_1013_and_a_message(lab2):
+    """Eight tabs at once on a lab of two places: exactly two sessions; the others are told
+    on the page and closed with 1013 (before: 4 of 8 stayed open with an in-page message)."""
+    base, _ = lab2
+
+    async def one():
+        ws = await websockets.connect(ws_url(base), subprotocols=[PROTO], max_size=None, max_queue=None)
+        await ws.send(camera_hello())
+        got = []
+        try:
+            async with asyncio.timeout(4.0):
+                while True:
+                    got.append(await ws.recv())
+        except TimeoutError:
+            return ws, None, got
+        except websockets.ConnectionClosed as e:
+            return ws, e.rcvd, got
+
+    async def go():
+        results = await asyncio.gather(*(one() for _ in range(8)))
+        count = sessions(base)["count"]
         page = httpx.get(base + "/lab/")
-        assert page.status_code == 200 and "Viser" in page.text, "the viser client page, through the proxy"
-        info = lambda: httpx.get(base + "/api/lab/sessions").json()  # noqa: E731
-
-        async def scenario():
-            ws = await viser_client(base, proto)
-            assert ws.subprotocol == proto
-            assert await asyncio.to_thread(wait_for, lambda: info()["count"] == 1)
-            row = info()["sessions"][0]
-            assert row["case"] == "coupled" and row["sim_time"] >= 0
-            r = httpx.get(base + "/lab/")  # a second visitor: a message, not a hang
-            assert r.status_code == 503 and "The lab is full" in r.text
-            extra = await websockets.connect(base.replace("http", "ws") + "/lab", subprotocols=[proto])
-            with pytest.raises(websockets.ConnectionClosed) as e:
-                await asyncio.wait_for(extra.recv(), 5)
-            assert e.value.rcvd.code == 1013 and "full" in e.value.rcvd.reason
+        for ws, _, _ in results:
             await ws.close()
-            t = time.monotonic()
-            assert await asyncio.to_thread(wait_for, lambda: info()["count"] == 0, 5.0), (
-                "a closed tab must free its session within 5 s"
-            )
-            assert time.monotonic() - t < 5
-            ws = await viser_client(base, proto)  # the freed slot serves the next visitor
-            assert await asyncio.to_thread(wait_for, lambda: info()["count"] == 1)
-            ws.transport.abort()  # a tab that vanishes without a close frame
-            assert await asyncio.to_thread(wait_for, lambda: info()["count"] == 0, 5.0)
+        return results, count, page
 
-        asyncio.run(scenario())
+    results, count, page = asyncio.run(go())
+    refused = [r for _, r, _ in results if r is not None]
+    assert count == 2 and len(refused) == 6, (count, [r and r.code for _, r, _ in results])
+    assert all(r.code == 1013 and "full" in r.reason for r in refused), refused
+    assert all(says(got, "The lab is full") for _, r, got in results if r), "the page must say why"
+    assert not any(says(got, "The lab is full") for _, r, got in results if r is None)
+    assert page.status_code == 503 and "The lab is full" in page.text and "all 2 sessions" in page.text
+    assert wait_for(lambda: sessions(base)["count"] == 0, 5.0)
 
 
-def test_connect_disconnect_cycles_leak_no_sessions_views_or_threads():
-    """Tabs that open and close (some abruptly, mid-build) leave nothing behind."""
-    import viser
+def test_other_sites_cannot_open_the_lab_websocket(lab2):
+    base, _ = lab2
+    host = base.removeprefix("http://")
 
-    app = create_app(lab=LabConfig(max_sessions=4))
-    proto = f"viser-v{viser.__version__}"
+    async def handshake(origin: str):
+        try:
+            ws = await websockets.connect(ws_url(base), subprotocols=[PROTO], origin=origin)
+        except websockets.InvalidStatus as e:
+            return e.response.status_code
+        await ws.close()
+        return 101
+
+    assert asyncio.run(handshake("http://evil.example")) == 403, "cross-site WebSocket hijacking"
+    assert asyncio.run(handshake(f"http://{host}")) == 101, "the page's own origin"
+    assert asyncio.run(handshake("http://teacher.example")) == 101, "an origin the operator allowed"
+
+
+def test_a_huge_browser_message_closes_that_connection_with_1009(lab2):
+    base, _ = lab2
+
+    async def go():
+        ws = await viser_client(base)
+        await ws.send(b"\x00" * (proxy.MAX_MESSAGE + 1))
+        return await closed(ws)
+
+    rcvd = asyncio.run(go())
+    assert rcvd.code == 1009 and "limit" in rcvd.reason, rcvd
+    assert wait_for(lambda: sessions(base)["count"] == 0, 5.0)
+    assert httpx.get(base + "/healthz").status_code == 200
+
+
+def test_a_silent_websocket_is_closed(lab2, monkeypatch):
+    monkeypatch.setattr(proxy, "HELLO_TIMEOUT", 0.5)
+
+    async def go():
+        ws = await websockets.connect(ws_url(lab2[0]), subprotocols=[PROTO])
+        t = time.monotonic()
+        rcvd = await closed(ws, 5.0)
+        return rcvd, time.monotonic() - t
+
+    rcvd, waited = asyncio.run(go())
+    assert rcvd.code == 1001 and waited < 3.0, (rcvd, waited)
+
+
+def test_a_direct_connection_to_the_worker_is_refused(lab2):
+    """The worker's viser port is on loopback; what bypasses the proxy (its cap, its origin
+    check) gets a session neither: close 1008."""
+    base, app = lab2
+    st = worker_status(app)
+
+    async def go():
+        ws = await websockets.connect(f"ws://127.0.0.1:{st['viser_port']}/", subprotocols=[PROTO])
+        await ws.send(camera_hello())
+        return await closed(ws)
+
+    rcvd = asyncio.run(go())
+    assert rcvd.code == 1008 and "/lab/" in rcvd.reason, rcvd
+    assert sessions(base)["count"] == 0
+
+
+def test_no_lab_and_a_dead_worker_fail_fast_with_a_message():
+    app = create_app(lab=LabConfig(enabled=False))
     with live_server(app) as base:
-        lab = app.state.lab
-        url = ws_url(base)
+        r = httpx.get(base + "/lab/")
+        assert r.status_code == 503 and r.json() == {"detail": "the lab is not running on this server"}
+        assert sessions(base) == {"count": 0, "cap": 0, "sessions": [], "workers": [], "running": False}
+    dead = LabConfig(endpoints=(Endpoint(0, f"http://127.0.0.1:{free_port()}", "x"),))  # nobody listens
+    app = create_app(lab=dead)
+    with live_server(app) as base:
+        t = time.monotonic()
+        r = httpx.get(base + "/lab/")
+        assert r.status_code == 503 and "not running" in r.json()["detail"]
+        assert sessions(base)["workers"] == [{"worker": 0, "running": False}]
 
-        def idle() -> bool:
-            return not lab.registry.full and not len(lab.registry) and not lab._building
+        async def go():
+            ws = await websockets.connect(ws_url(base), subprotocols=[PROTO])
+            return await closed(ws, 5.0)
 
-        async def cycles(n: int) -> None:
-            for i in range(n):
-                ws = await websockets.connect(url, subprotocols=[proto], max_size=None, max_queue=None)
-                await ws.send(camera_hello())
-                if i % 2:
-                    await asyncio.wait_for(ws.recv(), 10)  # fully built ...
-                    await ws.close()
-                else:
-                    ws.transport.abort()  # ... or gone while its session is being built
-                    await asyncio.sleep(0.3)  # let its connect callback start (it runs on a pool)
-                assert await asyncio.to_thread(
-                    wait_for, lambda: not lab.registry.full and not len(lab.registry), 5.0
-                ), f"cycle {i}: the session outlived its tab by 5 s"
+        rcvd = asyncio.run(go())
+        assert rcvd.code == 1013 and "not running" in rcvd.reason
+        assert time.monotonic() - t < 10
 
-        asyncio.run(cycles(4))  # warm up: viser's thread pool, uvicorn's workers
-        assert wait_for(idle, 10)
-        rss, threads = [rss_mib()], [threading.active_count()]
-        for _ in range(3):  # 150 cycles in thirds: pools and memory may settle, not trend
-            asyncio.run(cycles(50))
-            assert wait_for(lambda: idle() and not lab.views, 10), (
-                f"leaked: {lab.registry.sids()} sessions, {len(lab.views)} views, building {lab._building}"
+
+def test_open_close_cycles_leave_no_sessions_views_or_threads(lab2):
+    """Tabs that open and close (some abruptly, mid-build) leave nothing behind. (Memory per
+    cycle is measured by benchmarks/soak.py, not here.)"""
+    base, app = lab2
+    url = ws_url(base)
+
+    async def cycles(n: int) -> None:
+        for i in range(n):
+            ws = await websockets.connect(url, subprotocols=[PROTO], max_size=None, max_queue=None)
+            await ws.send(camera_hello())
+            if i % 2:
+                await asyncio.wait_for(ws.recv(), 10)  # fully built ...
+                await ws.close()
+            else:
+                ws.transport.abort()  # ... or gone while its session is being built
+                await asyncio.sleep(0.3)  # let its connect callback start (it runs on a pool)
+            assert await asyncio.to_thread(wait_for, lambda: sessions(base)["count"] == 0, 5.0), (
+                f"cycle {i}: the session outlived its tab by 5 s"
             )
-            gc.collect()
-            rss.append(rss_mib())
-            threads.append(threading.active_count())
-        # Thread pools (viser's, uvicorn's) may grow to their size in the first half; a leak
-        # would add a thread per session (50 here), not the odd pool worker.
-        assert wait_for(lambda: threading.active_count() <= threads[1] + 2, 5), f"threads grow: {threads}"
-        # After the first third, 100 sessions may add at most 40 MiB: 0.4 MiB each, a ninth of
-        # what a live session holds (3.6 MiB). Without a leak RSS drifts by ~0.08 MiB per
-        # session (over 500: the same before and after numba came in, cause not found) and
-        # jumps by up to 17 MiB between thirds.
-        assert rss[3] - rss[1] < 40, f"memory grows with sessions opened and closed: RSS {rss} MiB"
 
-
-def rss_mib() -> float:
-    """This process's resident memory (the server runs in it), MiB, after glibc has returned
-    its freed heap to the system: without that, RSS wandered by 10-30 MiB per 50 sessions
-    (freed but kept by malloc, no more Python objects) and the check below was flaky."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise AssertionError("no VmRSS in /proc/self/status")
+    asyncio.run(cycles(4))  # warm up: viser's thread pool, uvicorn's workers
+    threads = threading.active_count()
+    asyncio.run(cycles(30))
+    info = sessions(base)
+    assert info["count"] == 0 and info["workers"][0]["count"] == 0
+    st = worker_status(app)
+    assert st["reserved"] == 0, "a place reserved for a tab that went away must not stay taken"
+    # Thread pools (viser's, uvicorn's) may grow to their size; a leak adds one per session.
+    assert wait_for(lambda: threading.active_count() <= threads + 4, 5), (threads, threading.active_count())

@@ -1,0 +1,74 @@
+"""The lab in worker processes: sessions spread over the workers, a worker that is killed
+is restarted while the other workers' students notice nothing, and its own students are
+told and get a fresh session when their page reconnects."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import time
+
+import httpx
+import pytest
+import websockets
+from live_server import live_server
+from test_lab_proxy import PROTO, camera_hello, closed, sessions, viser_client, wait_for
+
+from footlab.server.app import create_app
+from footlab.server.labcluster import LabConfig
+from footlab.server.labworker import split
+from footlab.server.proxy import RESTARTED, WORKER_GONE
+
+
+def test_places_are_split_over_the_workers_to_the_total():
+    assert split(40, 2) == [20, 20] and split(41, 2) == [21, 20] and split(3, 3) == [1, 1, 1]
+    assert sum(split(17, 5)) == 17
+
+
+def test_two_workers_a_killed_one_restarts_and_the_other_is_untouched():
+    app = create_app(lab=LabConfig(workers=2, max_sessions=8))
+    with live_server(app, timeout=90) as base:
+        info = sessions(base)
+        assert info["cap"] == 8 and [w["cap"] for w in info["workers"]] == [4, 4], info
+
+        async def scenario():
+            tabs = [await viser_client(base) for _ in range(4)]
+            assert await asyncio.to_thread(wait_for, lambda: sessions(base)["count"] == 4, 10)
+            rows = sessions(base)["sessions"]
+            by_worker = {w: [s["id"] for s in rows if s["worker"] == w] for w in (0, 1)}
+            assert len(by_worker[0]) == 2 and len(by_worker[1]) == 2, f"placement must spread: {by_worker}"
+            victim = next(w for w in sessions(base)["workers"] if w["worker"] == 1)
+            survivors = {s["id"]: s["sim_time"] for s in rows if s["worker"] == 0}
+            t0 = time.monotonic()
+            os.kill(victim["pid"], signal.SIGKILL)
+            # its sessions leave the list within 5 s ...
+            gone = await asyncio.to_thread(
+                wait_for, lambda: {s["worker"] for s in sessions(base)["sessions"]} == {0}, 5.0
+            )
+            assert gone and time.monotonic() - t0 < 5.5, sessions(base)
+            # ... its students are told (with the one close code viser's client shows) ...
+            closes = await asyncio.gather(*(closed(t, 3) for t in tabs), return_exceptions=True)
+            told = [c for c in closes if not isinstance(c, BaseException)]
+            assert len(told) == 2, closes
+            assert all(c.code == RESTARTED and WORKER_GONE.startswith(c.reason) for c in told), told
+            # ... the other worker's sessions run on, untouched ...
+            rows = sessions(base)["sessions"]
+            assert {s["id"] for s in rows} == set(survivors)
+            await asyncio.sleep(1.0)
+            rows = sessions(base)["sessions"]
+            assert all(s["sim_time"] > survivors[s["id"]] + 0.5 for s in rows), (survivors, rows)
+            # ... and the killed worker comes back, with a new process
+            back = await asyncio.to_thread(
+                wait_for,
+                lambda: (w := sessions(base)["workers"][1])["running"] and w["pid"] != victim["pid"],
+                30,
+            )
+            assert back, sessions(base)["workers"]
+            # a reconnecting page gets a fresh session
+            fresh = [await viser_client(base) for _ in range(2)]
+            assert await asyncio.to_thread(wait_for, lambda: sessions(base)["count"] == 4, 10)
+            for t in tabs + fresh:
+                await t.close()
+
+        asyncio.run(scenario())
