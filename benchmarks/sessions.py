@@ -1,17 +1,27 @@
-"""Capacity of the live lab: N concurrent sessions, each in real time?
+"""Capacity of the live lab: N concurrent sessions, each in real time? And where the CPU goes.
 
-Opens N headless lab sessions against a running ``footlab serve`` (or one it starts
-itself), each a real WebSocket client of the viser protocol through the /lab proxy (it
-sends the viewer's camera hello, then reads and discards every scene, GUI and plot update
-as a browser would receive them). Per N it reports, from GET /api/lab/sessions, each
-session's real-time factor (sim seconds per wall second) and scene update rate, the
-messages each client received per second, and the server process's CPU use.
+Starts ``footlab serve`` (one API process, ``--lab-workers W``) for each W in ``--workers``
+and opens N headless lab tabs: real WebSocket clients of the viser protocol through the
+/lab proxy, each sending the viewer's camera hello and then reading (and discarding) every
+scene, GUI and plot update as a browser would receive it. With ``--mix`` (default) half of
+the tabs switch their case to ``independent`` the way a browser does (a GUI update of the
+"Controller case" dropdown): the costliest scene, whose feet rock and whose biped falls and
+is reset; the other half stay on ``coupled``.
 
-    python benchmarks/sessions.py                       # starts its own server
-    python benchmarks/sessions.py --url http://127.0.0.1:8000 --counts 1,10,20
+    python benchmarks/sessions.py                           # W = 1 and 2, counts 20..48
+    python benchmarks/sessions.py --workers 2 --counts 40,44 --seconds 10
+    python benchmarks/sessions.py --url http://127.0.0.1:8000 --counts 1,10   # a running server
 
-A session counts as real time when its real-time factor is >= 0.97 and its scene rate
->= 30 Hz (the lab's targets). Not a test: numbers depend on the machine.
+Per N it reports, from GET /api/lab/sessions sampled once a second, the lowest and median
+real-time factor and scene rate over every session and sample, the messages and bytes the
+tabs received, and the CPU of the server's processes. A count is held when every session
+kept a real-time factor >= 0.97 and a scene rate >= 30 Hz in every sample. It also prints
+where a session-second of CPU goes (physics, frame assembly, scene diffing, plots and
+readouts, queueing the updates, viser's event loop serialising and sending them, the rest of
+the worker process, and the API process relaying the WebSocket), and the physics-only
+ceiling: the sessions whose physics alone (a session ticked as the scheduler does, no
+viewer) would fill the machine's cores, and the ratio of the sessions held to it.
+Not a test: the figures depend on the machine.
 """
 
 from __future__ import annotations
@@ -32,6 +42,7 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirna
 
 import msgspec  # noqa: E402
 import websockets  # noqa: E402
+import zstandard  # noqa: E402
 
 HELLO = msgspec.msgpack.encode(
     {
@@ -47,6 +58,7 @@ HELLO = msgspec.msgpack.encode(
         "up_direction": [0.0, 0.0, 1.0],
     }
 )
+STAGES = ("physics", "frame", "draw", "plots", "send", "viser")
 
 
 def get(url: str) -> dict:
@@ -61,11 +73,21 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-class Client:
-    """One headless browser tab: counts the WebSocket messages it receives."""
+def decode(frame: bytes) -> list[dict]:
+    """The messages of one viser frame (two lengths, zstd-compressed msgpack, raw buffers)."""
+    size, packed = (int.from_bytes(frame[i : i + 8], "little") for i in (0, 8))
+    return msgspec.msgpack.decode(
+        zstandard.ZstdDecompressor().decompress(frame[16 : 16 + packed], max_output_size=size)
+    )["messages"]
 
-    def __init__(self, url: str, proto: str):
-        self.url, self.proto, self.messages, self.bytes = url, proto, 0, 0
+
+class Client:
+    """One headless browser tab: counts what it receives; ``case`` set as a browser would."""
+
+    def __init__(self, url: str, proto: str, case: str | None = None):
+        self.url, self.proto, self.case = url, proto, case
+        self.messages = self.bytes = 0
+        self.case_set = case is None
 
     async def run(self, stop: asyncio.Event) -> None:
         async with websockets.connect(
@@ -80,40 +102,80 @@ class Client:
         async for m in ws:
             self.messages += 1
             self.bytes += len(m)
+            if not self.case_set and isinstance(m, bytes):
+                for msg in decode(m):
+                    label = (msg.get("props") or {}).get("label")
+                    if msg.get("type") == "GuiDropdownMessage" and label == "Controller case":
+                        update = {
+                            "type": "GuiUpdateMessage",
+                            "uuid": msg["uuid"],
+                            "updates": {"value": self.case},
+                        }
+                        await ws.send(msgspec.msgpack.encode(update))
+                        self.case_set = True
 
 
-async def measure(base: str, n: int, seconds: float, proto: str, pid: int | None) -> dict:
+def worker_pids(base: str) -> list[int]:
+    return [w["pid"] for w in get(base + "/api/lab/sessions")["workers"] if w.get("running")]
+
+
+def worker_cpu(base: str) -> dict[str, float]:
+    """The workers' CPU counters, summed: each stage, viser's threads, whole processes."""
+    out: dict[str, float] = {}
+    for w in get(base + "/api/lab/sessions")["workers"]:
+        for k, v in (w.get("cpu") or {}).items():
+            out[k] = out.get(k, 0.0) + v
+    return out
+
+
+async def measure(base: str, n: int, seconds: float, proto: str, api_pid: int | None, mix: bool) -> dict:
     ws_url = base.replace("http://", "ws://") + "/lab"
     stop = asyncio.Event()
-    clients = [Client(ws_url, proto) for _ in range(n)]
+    clients = [Client(ws_url, proto, "independent" if mix and i % 2 else None) for i in range(n)]
     tasks = [asyncio.create_task(c.run(stop)) for c in clients]
     t0 = time.monotonic()
-    while (await asyncio.to_thread(get, base + "/api/lab/sessions"))["count"] < n:
-        if time.monotonic() - t0 > 60:
+    while (await asyncio.to_thread(get, base + "/api/lab/sessions"))["count"] < n or not all(
+        c.case_set for c in clients
+    ):
+        if time.monotonic() - t0 > 90:
             raise RuntimeError(
-                f"only {get(base + '/api/lab/sessions')['count']} of {n} sessions opened in 60 s"
+                f"only {get(base + '/api/lab/sessions')['count']} of {n} sessions opened in 90 s"
             )
         await asyncio.sleep(0.2)
     opened = time.monotonic() - t0
     await asyncio.sleep(3.5)  # the rates are over the last 3 s
+    pids = [p for p in [api_pid, *worker_pids(base)] if p]
     m0 = [c.messages for c in clients]
     b0 = sum(c.bytes for c in clients)
-    c0, w0 = (cpu_seconds(pid) if pid else None), time.monotonic()
+    c0 = {p: cpu_seconds(p) for p in pids}
+    w0, t_start = worker_cpu(base), time.monotonic()
     samples = []
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         await asyncio.sleep(1.0)
         samples.append(await asyncio.to_thread(get, base + "/api/lab/sessions"))
-    wall = time.monotonic() - w0
-    cpu = (cpu_seconds(pid) - c0) / wall if pid else None
-    msg_rate = [(c.messages - m) / wall for c, m in zip(clients, m0)]
+    wall = time.monotonic() - t_start
+    w1 = worker_cpu(base)
+    cpu = {p: (cpu_seconds(p) - c0[p]) / wall for p in pids}
+    msg_rate = [(c.messages - m) / wall for c, m in zip(clients, m0, strict=True)]
     kbps = (sum(c.bytes for c in clients) - b0) / wall / 1024
     stop.set()
     await asyncio.gather(*tasks, return_exceptions=True)
-    rtf = [s["real_time_factor"] for snap in samples for s in snap["sessions"] if s["real_time_factor"]]
-    rate = [s["scene_rate"] for snap in samples for s in snap["sessions"] if s["scene_rate"]]
-    last = samples[-1]["sessions"]
-    ok = sum(1 for s in last if (s["real_time_factor"] or 0) >= 0.97 and (s["scene_rate"] or 0) >= 30)
+    rows = [s for snap in samples for s in snap["sessions"]]
+    rtf = [s["real_time_factor"] for s in rows if s["real_time_factor"] is not None]
+    rate = [s["scene_rate"] for s in rows if s["scene_rate"] is not None]
+    worst: dict[str, tuple[float, float]] = {}
+    for s in rows:
+        r, h = s["real_time_factor"] or 0.0, s["scene_rate"] or 0.0
+        old = worst.get(s["id"], (9.0, 999.0))
+        worst[s["id"]] = (min(old[0], r), min(old[1], h))
+    ok = sum(1 for r, h in worst.values() if r >= 0.97 and h >= 30)
+    # ms of CPU per session-second, by stage
+    per = 1e3 / (wall * n)
+    breakdown = {k: (w1.get(k, 0.0) - w0.get(k, 0.0)) * per for k in STAGES}
+    accounted = sum(breakdown.values())
+    breakdown["worker other"] = (w1.get("process", 0.0) - w0.get("process", 0.0)) * per - accounted
+    breakdown["proxy"] = cpu.get(api_pid, 0.0) * 1e3 / n if api_pid else float("nan")
     return {
         "n": n,
         "open_s": opened,
@@ -123,8 +185,9 @@ async def measure(base: str, n: int, seconds: float, proto: str, pid: int | None
         "scene_hz_median": statistics.median(rate),
         "client_msgs_per_s": statistics.median(msg_rate),
         "kib_per_s_total": kbps,
-        "cpu_cores": cpu,
+        "cpu_cores": sum(cpu.values()),
         "real_time_sessions": ok,
+        "breakdown_ms": breakdown,
     }
 
 
@@ -134,37 +197,51 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def physics_cost() -> float:
-    """CPU seconds one session's physics and sampling take per sim second (no viewer)."""
+def physics_cost(mix: bool = True, seconds: float = 6.0) -> float:
+    """CPU seconds one session's physics and sampling take per sim second, ticked as the
+    scheduler does (32 ticks a second, a frame each), no viewer; over the benchmark's mix."""
     from footlab.server.session import LabSession
 
-    s = LabSession("bench")
-    s.advance(1000)
-    t = time.process_time()
-    for _ in range(200):  # 5 s of sim time in the worker's 25 ms ticks
-        s.advance(25)
-        s.frame()
-    return (time.process_time() - t) / 5.0
+    costs = []
+    for case in ("coupled", "independent") if mix else ("coupled",):
+        s = LabSession("bench", case=case)
+        s.advance(1000)
+        t = time.process_time()
+        for _ in range(int(seconds * 32)):
+            s.advance(31)
+            s.frame()
+        costs.append((time.process_time() - t) / (seconds * 32 * 31 * s.sim.ts))
+    return statistics.mean(costs)
 
 
-def sweep(base: str, counts: list[int], seconds: float, pid: int | None) -> list[dict]:
+def sweep(
+    base: str, counts: list[int], seconds: float, pid: int | None, mix: bool = False, quiet: bool = False
+) -> list[dict]:
     """``measure`` at each count in turn, printing a row each; the tabs of one count are
     closed, and their sessions given 10 s to end, before the next opens."""
     import viser
 
     proto = f"viser-v{viser.__version__}"
-    head = f"{'N':>4} {'RTF min':>8} {'RTF med':>8} {'scene Hz min':>12} {'med':>6} {'msgs/s/client':>13} {'KiB/s':>8} {'CPU cores':>9} {'real-time':>9}"
+    head = (
+        f"{'N':>4} {'RTF min':>8} {'RTF med':>8} {'scene Hz min':>12} {'med':>6} "
+        f"{'msgs/s/client':>13} {'KiB/s':>8} {'CPU cores':>9} {'held':>7}"
+    )
     print(head)
     results = []
     for n in counts:
-        r = asyncio.run(measure(base, n, seconds, proto, pid))
-        cpu = "–" if r["cpu_cores"] is None else f"{r['cpu_cores']:.2f}"
+        r = asyncio.run(measure(base, n, seconds, proto, pid, mix))
         print(
             f"{n:>4} {r['rtf_min']:>8.3f} {r['rtf_median']:>8.3f} {r['scene_hz_min']:>12.1f} "
             f"{r['scene_hz_median']:>6.1f} {r['client_msgs_per_s']:>13.1f} {r['kib_per_s_total']:>8.0f} "
-            f"{cpu:>9} {r['real_time_sessions']:>5}/{n}",
+            f"{r['cpu_cores']:>9.2f} {r['real_time_sessions']:>3}/{n}",
             flush=True,
         )
+        if not quiet:
+            b = r["breakdown_ms"]
+            print(
+                "      ms CPU per session-second: " + ", ".join(f"{k} {v:.1f}" for k, v in b.items()),
+                flush=True,
+            )
         results.append(r)
         t = time.monotonic()
         while get(base + "/api/lab/sessions")["count"] and time.monotonic() - t < 10:
@@ -172,47 +249,63 @@ def sweep(base: str, counts: list[int], seconds: float, pid: int | None) -> list
     return results
 
 
+def serve(workers: int, cap: int):
+    """(base URL, the server process) of ``footlab serve`` with ``workers`` lab workers."""
+    port = free_port()
+    cmd = [sys.executable, "-m", "footlab.server.cli", "serve", "--port", str(port)]
+    cmd += ["--lab-workers", str(workers), "--api-workers", "1", "--max-sessions", str(max(cap, workers))]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    base = f"http://127.0.0.1:{port}"
+    for _ in range(600):
+        try:
+            get(base + "/api/lab/sessions")
+            return base, proc
+        except OSError:
+            time.sleep(0.1)
+    proc.terminate()
+    raise SystemExit("footlab serve did not start within 60 s")
+
+
+def held(results: list[dict]) -> int:
+    """The largest count of which every session ran in real time (0 if none)."""
+    return max((r["n"] for r in results if r["real_time_sessions"] == r["n"]), default=0)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--url", help="a running footlab serve (default: start one on a free port)")
-    ap.add_argument("--pid", type=int, help="its process id, for the CPU figure")
-    ap.add_argument("--counts", default="1,5,10,15,20,25", help="session counts to try")
-    ap.add_argument("--seconds", type=float, default=6.0, help="measurement window per count")
+    ap.add_argument("--url", help="a running footlab serve (default: start one per --workers)")
+    ap.add_argument("--pid", type=int, help="its API process id, for the proxy's CPU figure")
+    ap.add_argument("--workers", default="1,2", help="lab worker counts to compare (default: 1,2)")
+    ap.add_argument("--counts", default="20,28,36,40,44,48", help="session counts to try")
+    ap.add_argument("--seconds", type=float, default=8.0, help="measurement window per count")
+    ap.add_argument("--no-mix", action="store_true", help="every tab on coupled (default: half independent)")
     args = ap.parse_args()
     counts = [int(c) for c in args.counts.split(",")]
-    proc = None
-    base, pid = args.url, args.pid
-    if base is None:
-        port = free_port()
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "footlab.server.cli",
-                "serve",
-                "--port",
-                str(port),
-                "--max-sessions",
-                str(max(counts)),
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        base, pid = f"http://127.0.0.1:{port}", proc.pid
-        for _ in range(200):
-            try:
-                get(base + "/api/lab/sessions")
-                break
-            except OSError:
-                time.sleep(0.1)
-    try:
-        print(f"one session's physics + sampling + frame: {physics_cost() * 1e3:.1f} ms CPU per sim second")
-        print(f"server {base}, {os.cpu_count()} cores; window {args.seconds:g} s per count")
-        sweep(base, counts, args.seconds, pid)
-    finally:
-        if proc is not None:
+    mix = not args.no_mix
+    cost = physics_cost(mix)
+    cores = len(os.sched_getaffinity(0))
+    ceiling = cores / cost
+    print(
+        f"physics only: {cost * 1e3:.1f} ms CPU per sim second per session ({'half independent' if mix else 'coupled'}); "
+        f"{cores} cores hold {ceiling:.0f} sessions' physics (the ceiling)"
+    )
+    if args.url:
+        print(f"server {args.url}; window {args.seconds:g} s per count")
+        h = held(sweep(args.url, counts, args.seconds, args.pid, mix))
+        print(f"held {h} sessions in real time: {h / ceiling:.2f} of the physics-only ceiling")
+        return 0
+    summary = []
+    for w in [int(x) for x in args.workers.split(",")]:
+        base, proc = serve(w, max(counts))
+        try:
+            print(f"\n--lab-workers {w}: server {base}; window {args.seconds:g} s per count")
+            summary.append((w, held(sweep(base, counts, args.seconds, proc.pid, mix))))
+        finally:
             proc.terminate()
-            proc.wait(10)
+            proc.wait(20)
+    print("\nlab workers  sessions held in real time  of the physics-only ceiling   (goal: >= 40, >= 0.6)")
+    for w, h in summary:
+        print(f"{w:>11}  {h:>26}  {h / ceiling:>26.2f}")
     return 0
 
 

@@ -249,4 +249,3 @@ def create_app(
 
     app.mount("/static", Assets(directory=str(STATIC)), name="static")
     return app
-

@@ -13,10 +13,12 @@ import asyncio
 import logging
 import secrets
 import threading
+import time
 
+from footlab.server import wire
 from footlab.server.gui import Panels
 from footlab.server.scene import Scene
-from footlab.server.scheduler import CapacityError, SessionRegistry, full_message
+from footlab.server.scheduler import CapacityError, Costs, SessionRegistry, full_message
 from footlab.server.session import LabSession
 
 log = logging.getLogger("footlab.lab")
@@ -25,8 +27,9 @@ log = logging.getLogger("footlab.lab")
 class LabView:
     """One browser's scene and GUI, bound to its ``LabSession``."""
 
-    def __init__(self, client, session: LabSession) -> None:
+    def __init__(self, client, session: LabSession, costs: Costs | None = None) -> None:
         self.client, self.session = client, session
+        self.costs = costs or Costs()
         self.renders = 0
         self.closed = False  # set on disconnect: the scheduler stops drawing before it is joined
         with client.atomic():
@@ -40,20 +43,28 @@ class LabView:
         nothing new (quiet stance) sends nothing and does not wake viser's event loop."""
         if self.closed:
             return
+        clock, add = time.thread_time, self.costs.add
+        t0 = clock()
         f = session.frame()
+        t1 = clock()
         ops: list[tuple[object, str, object]] = []  # (handle, property, value) to assign
         self.scene.draw(f, ops.append)
+        t2 = clock()
         if plots:
             self.panels.draw(session, f, ops.append)
+        t3 = clock()
         if ops:
             with self.client.atomic():
-                for handle, prop, value in ops:
-                    setattr(handle, prop, value)
+                wire.apply(ops)
         for text in f.notices:
             fell = text.startswith("The biped fell")
             self.client.add_notification(
                 "Fall" if fell else "Reset", text, auto_close_seconds=4.0, color="red" if fell else "blue"
             )
+        add("frame", t1 - t0)
+        add("draw", t2 - t1)
+        add("plots", t3 - t2)
+        add("send", clock() - t3)
         self.renders += 1
 
 
@@ -116,7 +127,7 @@ class Lab:
             self._refuse(client, TRY_AGAIN_LATER, str(e), page=True)
             return
         try:
-            view = LabView(client, session)
+            view = LabView(client, session, self.registry.costs)
         except Exception:
             with self._lock:
                 gone = cid not in self._building

@@ -166,6 +166,7 @@ class LabCluster:
                     "count": st["count"],
                     "cap": st["cap"],
                     "load": st["load"],
+                    "cpu": st.get("cpu"),
                 }
             )
         return {"count": count, "cap": cap, "running": True, "workers": workers, "sessions": sessions}

@@ -90,6 +90,13 @@ class LabNode:
             "boot": self.lab.boot,
             "viser_port": self.lab.port,
             "load": self._load.value(),
+            # CPU s so far: the scheduler's stages, viser's event-loop thread (serialising and
+            # sending frames), the whole process (benchmarks/sessions.py takes differences)
+            "cpu": {
+                **{k: round(v, 4) for k, v in self.lab.registry.costs.seconds.items()},
+                "viser": round(thread_cpu(self.lab.server._websock_server._server_thread), 4),
+                "process": round(time.process_time(), 4),
+            },
             **reg,
         }
 
@@ -147,6 +154,17 @@ class LabNode:
                 pass
 
         return Handler
+
+
+def thread_cpu(thread: threading.Thread | None) -> float:
+    """CPU seconds of another thread of this process (Linux /proc; 0 if unknown)."""
+    tid = getattr(thread, "native_id", None)
+    try:
+        with open(f"/proc/self/task/{tid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return 0.0
 
 
 class Load:

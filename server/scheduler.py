@@ -30,11 +30,30 @@ class CapacityError(FootlabError):
     """The lab has its ``cap`` sessions already."""
 
 
+class Costs:
+    """CPU seconds the scheduler thread spent per stage of its sessions' ticks (what
+    ``benchmarks/sessions.py`` prints as the breakdown). Written by that thread only."""
+
+    STAGES = ("physics", "frame", "draw", "plots", "send")
+
+    def __init__(self) -> None:
+        self.seconds = dict.fromkeys(self.STAGES, 0.0)
+
+    def add(self, stage: str, dt: float) -> None:
+        self.seconds[stage] += dt
+
+
 class Ticker:
     """One session inside a ``Scheduler``: its sim-time debt, render hook and rates."""
 
-    def __init__(self, session: LabSession, render: Callable[[LabSession, bool], None] | None) -> None:
+    def __init__(
+        self,
+        session: LabSession,
+        render: Callable[[LabSession, bool], None] | None,
+        costs: Costs | None = None,
+    ) -> None:
         self.session, self.render = session, render
+        self.costs = costs or Costs()
         self.active = True
         self.idle = threading.Event()  # set while the scheduler is not inside this session
         self.idle.set()
@@ -51,8 +70,10 @@ class Ticker:
         self.last = now
         try:
             if not s.paused:
+                t0 = time.thread_time()
                 self.owed = min(self.owed + dt * s.time_scale, MAX_TICK_SIM)
                 self.owed -= s.advance(int(self.owed / s.sim.ts)) * s.sim.ts
+                self.costs.add("physics", time.thread_time() - t0)
             else:
                 self.owed = 0.0
             if self.render is not None:
@@ -189,6 +210,7 @@ class SessionRegistry:
         self._building = 0  # sessions being built (outside the lock: a BipedSim takes ~0.2 s)
         self._tokens: dict[str, float] = {}  # reservation -> monotonic expiry
         self._scheduler: Scheduler | None = None
+        self.costs = Costs()
 
     def full_message(self) -> str:
         return full_message(self.cap)
@@ -259,7 +281,7 @@ class SessionRegistry:
             session, ticker = self._sessions[sid]
             if ticker is not None:
                 raise FootlabError(f"session {sid!r} runs already")
-            ticker = Ticker(session, render)
+            ticker = Ticker(session, render, self.costs)
             self._sessions[sid] = (session, ticker)
             if self._scheduler is None:
                 self._scheduler = Scheduler("lab-scheduler", self.scene_hz, self.plot_hz)

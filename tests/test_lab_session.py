@@ -257,7 +257,7 @@ def test_closing_sessions_frees_them_and_leaks_no_threads():
         time.sleep(0.1)
         assert len(calls) == n, "a closed session must not be rendered again"
     assert len(reg) == 0
-    assert threading.active_count() <= base + reg.workers, "one scheduler thread at most"
+    assert threading.active_count() <= base + 1, "one scheduler thread at most"
     reg.close_all()
     assert wait_for(lambda: threading.active_count() <= base), "the scheduler outlived close_all"
 

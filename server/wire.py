@@ -1,0 +1,86 @@
+"""A frame's updates to viser, sent the cheap way.
+
+Assigning a property of a viser handle (``node.position = p``) validates and compares the
+value first: ``np.allclose`` for a pose, a cast and two copies for a plot's arrays. The lab
+has done its own comparison already (``Scene.draw`` sends only what moved), and that
+validation was most of the cost of drawing a frame (``benchmarks/sessions.py`` prints the
+breakdown). ``apply`` builds the same messages viser's setters build and queues them the
+same way, keeping the handle's own state in step; anything it does not know goes through
+the plain assignment. It relies on viser's message classes and handle internals (viser
+1.1): ``tests/test_lab_wire.py`` checks that every fast path queues exactly what viser's
+own setter queues, so an upgrade that changes them fails there, not in a browser.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from viser import _messages as M
+from viser._gui_handles import GuiMarkdownHandle
+from viser._scene_handles import SceneNodeHandle
+
+_DTYPES = (np.float16, np.float32, np.float64)
+_POSE = {"position": M.SetPositionMessage, "wxyz": M.SetOrientationMessage}
+
+
+_casts: dict[tuple[type, str], Callable[[Any], Any] | None] = {}
+
+
+def _caster(h, prop: str) -> Callable[[Any], Any] | None:
+    """The cast viser's setter applies to ``prop`` of ``h``'s kind, worked out once per kind
+    (viser compares the type hint with numpy's array aliases on every assignment, which
+    costs more than the assignment), or None when ``prop`` is not a plain props field."""
+    key = (type(h), prop)
+    if key not in _casts:
+        hint = getattr(h, "_prop_hints", {}).get(prop)
+        dtype = next((d for d in _DTYPES if hint == npt.NDArray[d]), None)
+        inner = getattr(hint, "__args__", ())
+        if hint is None or (hint == npt.NDArray[np.uint8] and "color" in prop):
+            _casts[key] = None  # colours are converted by viser's own rule
+        elif dtype is not None:
+            _casts[key] = lambda v, d=dtype: np.array(v, dtype=d)  # a copy: the caller may reuse v
+        elif getattr(hint, "__origin__", None) is tuple and len(inner) == 2 and inner[1] is ...:
+            d = next((d for d in _DTYPES if inner[0] == npt.NDArray[d]), None)
+            _casts[key] = None if d is None else (lambda v, d=d: tuple(np.array(x, dtype=d) for x in v))
+        else:
+            _casts[key] = lambda v: np.array(v) if isinstance(v, np.ndarray) else v
+    return _casts[key]
+
+
+def apply(ops: Iterable[tuple[object, str, object]]) -> None:
+    """Assign every ``(handle, property, value)`` in ``ops``, in order."""
+    for handle, prop, value in ops:
+        _apply(handle, prop, value)
+
+
+def _apply(h, prop: str, value) -> None:
+    impl = getattr(h, "_impl", None)
+    if impl is None or getattr(impl, "removed", False):
+        setattr(h, prop, value)  # viser's own message for a handle that is gone
+        return
+    if isinstance(h, SceneNodeHandle):
+        message = _POSE.get(prop)
+        if message is not None:
+            v = tuple(float(x) for x in value)
+            getattr(impl, prop)[:] = v
+            impl.api._queue_scene_message(message(impl.name, v))
+            return
+        if prop == "visible":
+            if bool(value) != impl.visible:
+                impl.visible = bool(value)
+                impl.api._queue_scene_message(M.SetSceneNodeVisibilityMessage(impl.name, bool(value)))
+            return
+    elif isinstance(h, GuiMarkdownHandle) and prop == "content" and "![" not in value:
+        h._content = value  # no image to inline: the text is its own markdown
+        prop = "_markdown"
+    cast = _caster(h, prop)
+    if cast is None:
+        setattr(h, prop, value)
+        return
+    v = cast(value)
+    setattr(impl.props, prop, v)
+    h._queue_update(prop, v)
+    h._on_prop_assigned(prop)
