@@ -71,12 +71,35 @@ class ServeSettings:
         return cls(**raw)
 
 
+_BUSY_BODY = b'{"detail": "the server is at its connection limit; try again shortly"}'
+BUSY = (
+    b"HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\nretry-after: 5\r\n"
+    b"content-length: %d\r\nconnection: close\r\n\r\n%s" % (len(_BUSY_BODY), _BUSY_BODY)
+)
+
+
 class RequestTimeoutProtocol(HttpToolsProtocol):
     """uvicorn's httptools protocol, plus a deadline for each request to arrive whole."""
 
     def connection_made(self, transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
+        self._deadline = None
+        limit = self.config.limit_concurrency
+        if limit is not None and len(self.connections) > limit:
+            # Full: answer now, while a descriptor is still free, rather than let the
+            # connections grow until accept() fails (asyncio then logs and retries blindly).
+            self._refused = True
+            transport.write(BUSY)
+            transport.write_eof()  # the answer, then FIN; what the client sends is dropped
+            self.loop.call_later(2.0, transport.close)
+            return
         self._deadline = self.loop.call_later(REQUEST_TIMEOUT, self._too_slow)
+
+    _refused = False
+
+    def data_received(self, data: bytes) -> None:
+        if not self._refused:
+            super().data_received(data)
 
     def on_message_begin(self) -> None:
         super().on_message_begin()
@@ -89,6 +112,11 @@ class RequestTimeoutProtocol(HttpToolsProtocol):
 
     def handle_websocket_upgrade(self) -> None:
         self._disarm()
+        # websockets' handshake crashes on a non-ASCII header value (its rejection message
+        # cannot be encoded) and the connection is dropped without an answer: refuse it here.
+        if any(any(b > 0x7F for b in value) for _, value in self.headers):
+            self.send_400_response("Invalid WebSocket handshake: a header value is not ASCII.")
+            return
         super().handle_websocket_upgrade()
 
     def connection_lost(self, exc) -> None:

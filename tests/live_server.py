@@ -18,12 +18,20 @@ def free_port() -> int:
 
 
 @contextmanager
-def live_server(app, timeout: float = 20.0):
+def live_server(app, timeout: float = 20.0, **options):
     """Yield the base URL (http://127.0.0.1:PORT) while uvicorn serves ``app`` (lifespan
-    included); stop it on exit."""
+    included); stop it on exit. ``options`` override uvicorn's settings."""
     port = free_port()
     config = uvicorn.Config(
-        app, host="127.0.0.1", port=port, log_level="warning", ws_ping_interval=2.0, ws_ping_timeout=3.0
+        app,
+        **{
+            "host": "127.0.0.1",
+            "port": port,
+            "log_level": "warning",
+            "ws_ping_interval": 2.0,
+            "ws_ping_timeout": 3.0,
+            **options,
+        },
     )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
