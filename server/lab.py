@@ -112,7 +112,7 @@ class Lab:
         path = request_path(self.server, cid)
         if path.startswith(FULL_PATH):  # + the whole lab's cap
             cap = path[len(FULL_PATH) :]
-            self._refuse(client, TRY_AGAIN_LATER, full_message(int(cap) if cap.isdigit() else 0), page=True)
+            self._refuse(client, TRY_AGAIN_LATER, full_message(int(cap) if cap.isdigit() else 0), FULL)
             return
         if not path.startswith(SESSION_PATH):
             self._refuse(client, POLICY, "connect through footlab's /lab/ page")
@@ -124,7 +124,7 @@ class Lab:
         except CapacityError as e:
             with self._lock:
                 self._building.discard(cid)
-            self._refuse(client, TRY_AGAIN_LATER, str(e), page=True)
+            self._refuse(client, TRY_AGAIN_LATER, str(e), FULL)
             return
         try:
             view = LabView(client, session, self.registry.costs)
@@ -145,18 +145,25 @@ class Lab:
             if alive and view is not None:
                 self.views[cid] = view
         if alive and view is not None:
-            self.registry.start(session.sid, view.render)
+            self.registry.start(
+                session.sid,
+                view.render,
+                on_stop=lambda _s, why: self._refuse(client, INTERNAL, why, "This session stopped"),
+            )
         else:
             self.registry.close(session.sid)
 
-    def _refuse(self, client, code: int, message: str, page: bool = False) -> None:
-        """Tell this browser why (``page``: on the page, where viser's client keeps it shown
-        while it retries) and close its WebSocket with ``code``."""
-        if page:
-            client.gui.add_markdown(f"## The lab is full\n\n{message}")
-            client.add_notification("The lab is full", message, color="red")
-            client.flush()
-        close_client(self.server, client.client_id, code, message, delay=0.5 if page else 0.0)
+    def _refuse(self, client, code: int, message: str, title: str | None = None) -> None:
+        """Tell this browser why (with a ``title``: on the page too, where viser's client
+        keeps it shown while it retries) and close its WebSocket with ``code``."""
+        if title is not None:
+            try:
+                client.gui.add_markdown(f"## {title}\n\n{message}")
+                client.add_notification(title, message, color="red")
+                client.flush()
+            except Exception:  # the tab is gone already: nothing to tell
+                pass
+        close_client(self.server, client.client_id, code, message, delay=0.5 if title else 0.0)
 
     def _disconnect(self, client) -> None:
         cid = client.client_id
@@ -175,8 +182,8 @@ class Lab:
 # The paths the proxy opens on a worker's viser server (viser serves its WebSocket on any path).
 SESSION_PATH = "/s/"  # + a reservation token
 FULL_PATH = "/full/"  # + the whole lab's cap
-TRY_AGAIN_LATER = 1013  # WebSocket close codes
-POLICY = 1008
+TRY_AGAIN_LATER, POLICY, INTERNAL = 1013, 1008, 1011  # WebSocket close codes
+FULL = "The lab is full"
 CLOSE_REASON_BYTES = 123  # a close frame's reason is at most 123 bytes of UTF-8
 
 

@@ -24,6 +24,8 @@ from footlab.sim.checks import FootlabError
 log = logging.getLogger("footlab.lab")
 
 RESERVATION_TTL = 15.0  # s a reserved place waits for its browser's WebSocket
+MAX_ERRORS = 50  # contained errors after which a session is stopped and its place freed
+STOPPED = "This lab session stopped after repeated internal errors (they are logged). Reload the page for a new one."
 
 
 class CapacityError(FootlabError):
@@ -51,8 +53,9 @@ class Ticker:
         session: LabSession,
         render: Callable[[LabSession, bool], None] | None,
         costs: Costs | None = None,
+        on_stop: Callable[[LabSession, str], None] | None = None,
     ) -> None:
-        self.session, self.render = session, render
+        self.session, self.render, self.on_stop = session, render, on_stop
         self.costs = costs or Costs()
         self.active = True
         self.idle = threading.Event()  # set while the scheduler is not inside this session
@@ -76,25 +79,37 @@ class Ticker:
                 self.costs.add("physics", time.thread_time() - t0)
             else:
                 self.owed = 0.0
+        except Exception:  # the physics is in a state it cannot step from: start it again
+            self._failed("step", reset=True)
+        try:
             if self.render is not None:
                 self.render(s, (self.ticks + self.phase) % plot_every == 0)
             self._frames.append(now)
-        except Exception:  # one session's bug must not stop it for good, nor touch the others
-            s.errors += 1
-            log.exception("lab session %s: error in step or render; resetting it", s.sid)
-            try:
-                s.reset()
-            except Exception:
-                log.exception("lab session %s: reset failed", s.sid)
-            if s.errors > 50:
-                log.error("lab session %s: too many errors; it stops", s.sid)
-                self.active = False
+        except Exception:  # a drawing bug: the physics is fine, keep it
+            self._failed("render", reset=False)
         self.ticks += 1
         self._stats.append((now, s.sim.t, 0.0 if s.paused else s.time_scale))
         while self._stats and now - self._stats[0][0] > 3.0:
             self._stats.popleft()
         while self._frames and now - self._frames[0] > 3.0:
             self._frames.popleft()
+
+    def _failed(self, what: str, reset: bool) -> None:
+        """One contained error: logged, counted; the session is reset if its physics failed,
+        and stopped (``on_stop``: its place freed, its student told) after ``MAX_ERRORS``."""
+        s = self.session
+        s.errors += 1
+        log.exception("lab session %s: error in %s%s", s.sid, what, "; resetting it" if reset else "")
+        if reset:
+            try:
+                s.reset()
+            except Exception:
+                log.exception("lab session %s: reset failed", s.sid)
+        if s.errors >= MAX_ERRORS and self.active:
+            log.error("lab session %s: %d errors; it stops", s.sid, s.errors)
+            self.active = False
+            if self.on_stop is not None:
+                self.on_stop(s, STOPPED)
 
     def rates(self) -> tuple[float | None, float | None]:
         """(real-time factor relative to the time scale asked for, scene updates per s),
@@ -168,6 +183,10 @@ class Scheduler(threading.Thread):
                 try:
                     if t.active:
                         t.tick(time.perf_counter(), self.plot_every)
+                except Exception:  # escaped a tick's own guards: this session stops, not the thread
+                    log.exception("lab scheduler: session %s stops", t.session.sid)
+                    t.active = False
+                    self.remove(t)
                 finally:
                     t.idle.set()
             deadline += self.period
@@ -273,20 +292,35 @@ class SessionRegistry:
             self.start(sid, render)
         return session
 
-    def start(self, sid: str, render: Callable[[LabSession, bool], None] | None = None) -> None:
-        """Run a session opened with ``start=False``: its physics and ``render`` hook."""
+    def start(
+        self,
+        sid: str,
+        render: Callable[[LabSession, bool], None] | None = None,
+        on_stop: Callable[[LabSession, str], None] | None = None,
+    ) -> None:
+        """Run a session opened with ``start=False``: its physics and ``render`` hook. A
+        session that fails too often is closed (its place freed), then ``on_stop`` tells
+        its viewer why."""
         with self._lock:
             if sid not in self._sessions:  # closed before it started (the tab went away)
                 return
             session, ticker = self._sessions[sid]
             if ticker is not None:
                 raise FootlabError(f"session {sid!r} runs already")
-            ticker = Ticker(session, render, self.costs)
+            ticker = Ticker(session, render, self.costs, lambda s, why: self._stopped(s, why, on_stop))
             self._sessions[sid] = (session, ticker)
             if self._scheduler is None:
                 self._scheduler = Scheduler("lab-scheduler", self.scene_hz, self.plot_hz)
                 self._scheduler.start()
             self._scheduler.add(ticker)
+
+    def _stopped(self, session: LabSession, why: str, tell) -> None:
+        self.close(session.sid)
+        if tell is not None:
+            try:
+                tell(session, why)
+            except Exception:
+                log.exception("lab session %s: telling its viewer it stopped failed", session.sid)
 
     def get(self, sid: str) -> LabSession | None:
         with self._lock:

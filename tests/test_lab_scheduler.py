@@ -1,0 +1,90 @@
+"""The scheduler survives what one session does wrong: a failing render does not reset
+that session's physics, a session that keeps failing is stopped, its place freed and its
+viewer told, and nothing one session raises stops the thread the others run on."""
+
+from __future__ import annotations
+
+import time
+
+from footlab.server.scheduler import MAX_ERRORS, STOPPED, SessionRegistry
+from footlab.server.session import LabSession
+
+
+def wait_for(pred, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+def test_a_failing_render_keeps_the_physics_and_stops_the_session_after_max_errors():
+    reg = SessionRegistry(cap=3)
+    stopped: list[tuple[str, str]] = []
+    times: list[float] = []
+
+    def broken(s, plots):
+        times.append(s.sim.t)
+        raise RuntimeError("a drawing bug")
+
+    healthy: list[float] = []
+    try:
+        reg.open("bad", start=False)
+        reg.start("bad", broken, on_stop=lambda s, why: stopped.append((s.sid, why)))
+        reg.open("good", render=lambda s, plots: healthy.append(s.sim.t))
+        assert wait_for(lambda: stopped, 10), "the failing session must be stopped"
+        assert stopped == [("bad", STOPPED)]
+        assert "bad" not in reg.sids() and not reg.full, "its place is freed"
+        assert len(times) == MAX_ERRORS
+        assert all(b > a for a, b in zip(times, times[1:])), "render errors must not reset the physics"
+        n = len(healthy)
+        assert wait_for(lambda: len(healthy) > n + 10), "the other session runs on"
+        assert reg.get("good").errors == 0
+    finally:
+        reg.close_all()
+
+
+def test_a_failing_step_resets_the_session():
+    reg = SessionRegistry(cap=1, factory=lambda sid: Flaky(sid))
+    try:
+        s = reg.open("flaky")
+        assert wait_for(lambda: s.resets >= 1 and s.errors >= 1)
+        assert s.sim.t < 1.0, "reset puts the physics back at its start"
+    finally:
+        reg.close_all()
+
+
+class Flaky(LabSession):
+    """Its third advance raises, as a broken simulation would."""
+
+    def __init__(self, sid: str) -> None:
+        super().__init__(sid)
+        self.calls = self.resets = 0
+
+    def advance(self, steps: int) -> int:
+        self.calls += 1
+        if self.calls == 3:
+            raise FloatingPointError("a broken simulation")
+        return super().advance(steps)
+
+    def reset(self) -> None:
+        self.resets += 1
+        super().reset()
+
+
+def test_what_escapes_a_tick_stops_that_session_not_the_scheduler():
+    reg = SessionRegistry(cap=2)
+    ran: list[str] = []
+    try:
+        bad = reg.open("bad", render=lambda s, plots: ran.append("bad"))
+        reg.open("good", render=lambda s, plots: ran.append("good"))
+        assert wait_for(lambda: "bad" in ran and "good" in ran)
+        ticker = next(t for t in reg._scheduler._tickers if t.session is bad)
+        ticker._stats = None  # the tick's own bookkeeping breaks
+        assert wait_for(lambda: ticker not in reg._scheduler._tickers)
+        n = ran.count("good")
+        assert wait_for(lambda: ran.count("good") > n + 10), "the scheduler thread must survive"
+        assert reg._scheduler.is_alive()
+    finally:
+        reg.close_all()
