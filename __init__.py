@@ -154,14 +154,17 @@ def simulate(
 
     if isinstance(controller, str):
         controller = _design(controller, params)
+    # The simulators take a gain and parameters: unwrap a Design here.
+    K = getattr(controller, "K", controller)
+    params = params or getattr(controller, "params", None)
     if engine == "linear":
         if mujoco:
             raise FootlabError(f"{', '.join(sorted(mujoco))} need engine 'mujoco'")
         from footlab.sim.linear_sim import simulate as _linear
 
-        return _linear(controller, params=params, offsets=offsets, x0=x0, duration=duration, pushes=pushes)
+        return _linear(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes)
     if engine == "mujoco":
         from footlab.sim.mujoco_sim import run as _mujoco
 
-        return _mujoco(controller, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes, **mujoco)
+        return _mujoco(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes, **mujoco)
     raise FootlabError(f"unknown engine {engine!r}: choose 'linear' or 'mujoco'")

@@ -24,6 +24,7 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
 import mujoco  # noqa: E402
 
 from footlab.sim.biped import BipedParams  # noqa: E402
+from footlab.sim.design import design  # noqa: E402
 from footlab.sim.mujoco_sim import BipedSim, run  # noqa: E402
 
 
@@ -52,7 +53,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     params = BipedParams()
-    sim = BipedSim(params, "coupled")
+    K = design("coupled", params.balance).K
+    sim = BipedSim(params, K)
     steps = int(round(args.seconds / sim.ts))
     # Raw bursts stay short: with no controller the upright body starts to topple, and a
     # fallen model (other contacts) is not the model we time. Raw and loop repeats are
@@ -64,7 +66,7 @@ def main() -> None:
         loops.append(loop_steps_per_s(sim, steps))
     raw, loop = statistics.median(raws), statistics.median(loops)
     t0 = time.perf_counter()
-    r = run("coupled", params, duration=args.seconds)
+    r = run(K, params, duration=args.seconds)
     run_rate = len(r.t) / (time.perf_counter() - t0)
     print(
         f"model: nq={sim.model.nq} nv={sim.model.nv} ncon={sim.data.ncon} ts={sim.ts * 1e3:g} ms, mujoco {mujoco.__version__}"

@@ -197,7 +197,12 @@ def _linear(d: Design, req: SimulateRequest) -> Run:
         if getattr(req, field):
             raise FootlabError(f"{field} need engine 'mujoco'; the linear model has flat, rigid feet")
     return simulate(
-        d, offsets=req.offsets, x0=req.x0, duration=req.duration, pushes=[p.to_sim() for p in req.pushes]
+        d.K,
+        d.params,
+        offsets=req.offsets,
+        x0=req.x0,
+        duration=req.duration,
+        pushes=[p.to_sim() for p in req.pushes],
     )
 
 
@@ -207,7 +212,8 @@ def _mujoco(d: Design, req: SimulateRequest) -> Run:
             f"duration {req.duration:g} s exceeds the MuJoCo engine's limit of {MUJOCO_MAX_SECONDS:g} s per request"
         )
     return mujoco_run(
-        d,
+        d.K,
+        d.params,
         offsets=req.offsets,
         x0=req.x0,
         duration=req.duration,

@@ -25,7 +25,7 @@ from footlab.server.api import router
 from footlab.server.lab import router as lab_router
 from footlab.server.lab import start_lab
 from footlab.server.proxy import router as proxy_router
-from footlab.server.report import router as report_router
+from footlab.server.reproduction import router as report_router
 from footlab.server.schemas import MAX_BATCH, MAX_POINTS, MUJOCO_MAX_SECONDS, TOO_LARGE, validation_message
 from footlab.sim.checks import FootlabError
 from footlab.sim.linear_sim import MAX_STEPS

@@ -249,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         _serve(args)
         return 0
     if args.command == "reproduce":
-        from footlab.server.report import reproduce  # matplotlib and MuJoCo load only for this command
+        from footlab.reproduce.report import reproduce  # matplotlib and MuJoCo load only for this command
 
         out_dir = reproduce(args.out)
         print(f"footlab reproduce: wrote {out_dir / 'report.html'} and the figures beside it")

@@ -28,8 +28,8 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from footlab.sim.design import CASES, Design
-from footlab.sim.linear_sim import MAX_STEPS, Push
-from footlab.sim.mujoco_sim import SCENARIOS, Scenario
+from footlab.sim.disturbances import SCENARIOS, Push, Scenario
+from footlab.sim.linear_sim import MAX_STEPS
 from footlab.sim.params import BalanceParams
 
 MAX_BATCH = 1000  # designs per POST /api/design/batch

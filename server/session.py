@@ -39,8 +39,10 @@ import numpy as np
 from footlab.sim.biped import FEET, BipedParams
 from footlab.sim.checks import DesignError, FootlabError, check_matrix
 from footlab.sim.design import Design, design, from_gains, weight_shapes
-from footlab.sim.linear_sim import DEFAULT_OFFSETS, simulate
-from footlab.sim.mujoco_sim import CONTACT_STATES, SCENARIOS, BipedSim, Scenario
+from footlab.sim.contact import CONTACT_STATES
+from footlab.sim.disturbances import DEFAULT_OFFSETS, SCENARIOS, Scenario
+from footlab.sim.linear_sim import simulate
+from footlab.sim.mujoco_sim import BipedSim
 
 log = logging.getLogger("footlab.lab")
 
@@ -212,7 +214,7 @@ class LabSession:
         self.paused = False
         self.time_scale = 1.0
         self.created = time.monotonic()
-        self.sim = BipedSim(self.params, design(case, self.params.balance), self.offsets)
+        self.sim = BipedSim(self.params, design(case, self.params.balance).K, self.offsets)
         self.design = _view(design(case, self.params.balance))
         self.events: deque[dict] = deque(maxlen=200)  # the latest contact / fall / reset events
         self.ring = Ring(int(round(WINDOW / SAMPLE_DT)) + 1, len(SERIES) + 2)
@@ -241,7 +243,7 @@ class LabSession:
         except DesignError as e:
             self.design = DesignView(**{**self.design.__dict__, "warning": f"cannot design: {e}"})
             return self.design
-        self.sim.set_controller(d)
+        self.sim.set_controller(d.K)
         self.case = case
         self.design = _view(d)
         return self.design

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from footlab.sim.checks import FootlabError, check_positive
-from footlab.sim.params import BalanceParams
+from footlab.sim.params import FALL_ANGLE, BalanceParams
 
 # Unit template: (name, mass fraction, shape, centre z / H, size / H, lateral y / H).
 # Shapes: capsule (half-length, radius), box (half x, half y, half z), sphere (radius).
@@ -101,7 +101,7 @@ class BipedParams:
     ankle_range: float = 0.4  # rad, ankle joint limit either way (a human's is about 20-30°)
     ankle_armature: float = 0.02  # kg m^2, reflected actuator inertia at each ankle
     torque_limit: float | None = None  # N m per ankle; None: unlimited
-    fall_angle: float = 0.35  # rad, total tilt of the body past which it has fallen
+    fall_angle: float = FALL_ANGLE  # rad, total tilt of the body past which it has fallen
     contact_timeconst: float = 0.02  # s, MuJoCo solref time constant of the foot contacts
 
     def __post_init__(self) -> None:
@@ -360,6 +360,9 @@ def build(p: BipedParams | None = None):
     """Compile the model of ``p`` (default parameters): a ``mujoco.MjModel``."""
     import mujoco
 
+    from footlab.sim import mujoco_log
+
+    mujoco_log.install()  # MuJoCo's warnings to footlab's log, not to ./MUJOCO_LOG.TXT
     p = p or BipedParams()
     try:
         return mujoco.MjModel.from_xml_string(mjcf(p))

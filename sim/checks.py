@@ -6,6 +6,8 @@ Errors name the matrix and the shape expected, in the manner of python-control's
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -90,15 +92,76 @@ def check_vector(name: str, value, length: int, *, context: str = "") -> np.ndar
     return v
 
 
-def check_positive(name: str, value: float, unit: str = "") -> float:
-    """A finite, strictly positive scalar."""
+# -- scalars: every range and finiteness check of sim/ ---------------------------------------
+# Messages name the value, its unit and its limits: "push t must be finite and >= 0 s; got -1".
+
+
+def _number(name: str, value) -> float:
+    if isinstance(value, bool):  # a bool is an int to Python, never a quantity here
+        raise FootlabError(f"{name} must be a number; got {value!r}")
     try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise FootlabError(f"{name} must be a number; got {value!r}") from None
-    if not np.isfinite(v) or v <= 0:
-        raise FootlabError(f"{name} must be finite and > 0{(' ' + unit) if unit else ''}; got {v}")
+        return float(value)
+    except (TypeError, ValueError, OverflowError):
+        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+        raise FootlabError(f"{name} must be a number; got {shown}") from None
+
+
+def check_finite(name: str, value) -> float:
+    """A finite real number."""
+    v = _number(name, value)
+    if not math.isfinite(v):
+        raise FootlabError(f"{name} must be finite; got {v}")
     return v
+
+
+def check_range(
+    name: str,
+    value,
+    lo: float | None = None,
+    hi: float | None = None,
+    unit: str = "",
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> float:
+    """A finite number within [lo, hi] (either bound may be None; ``lo_open``/``hi_open``
+    exclude it), e.g. ``check_range("push t", t, 0, unit="s")``."""
+    v = _number(name, value)
+    too_low = lo is not None and (v <= lo if lo_open else v < lo)
+    too_high = hi is not None and (v >= hi if hi_open else v > hi)
+    if math.isfinite(v) and not too_low and not too_high:
+        return v
+    u = f" {unit}" if unit else ""
+    if lo is not None and hi is not None and not (lo_open or hi_open):
+        limits = f"from {lo:g} to {hi:g}{u}"
+    else:
+        parts = [
+            f"{'>' if lo_open else '>='} {lo:g}" if lo is not None else "",
+            f"{'<' if hi_open else '<='} {hi:g}" if hi is not None else "",
+        ]
+        limits = " and ".join(p for p in parts if p) + u
+    raise FootlabError(f"{name} must be finite{' and ' + limits if limits.strip() else ''}; got {v}")
+
+
+def check_positive(name: str, value, unit: str = "") -> float:
+    """A finite, strictly positive number."""
+    return check_range(name, value, 0.0, unit=unit, lo_open=True)
+
+
+def check_choice(name: str, value, choices) -> str:
+    """One of ``choices`` (a sequence, or a dict's keys); the message lists them all."""
+    options = list(choices)
+    if isinstance(value, str) and value in options:
+        return value
+    shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+    raise FootlabError(f"unknown {name} {shown}; choose one of {', '.join(map(repr, options))}")
+
+
+def check_type(name: str, value, kind: type, what: str):
+    """``value`` is a ``kind``; ``what`` names it for the user (e.g. 'footlab.sim.disturbances.Push')."""
+    if not isinstance(value, kind):
+        raise FootlabError(f"{name} must be a {what}; got {type(value).__name__}")
+    return value
 
 
 def _ctx(context: str) -> str:

@@ -5,43 +5,29 @@ integrator accumulates the torque its ankle actually applied (τ, not the comman
 robot did with force sensing. A push is a horizontal force at the centre of mass (height
 l = I / (m l)), i.e. an external torque on the body that no ankle integrator sees.
 
-Between breakpoints (push on/off) the input is constant, so x_{s+j} = M^j x_s + S_j c with
-M = A - B K and S_j = Σ_{k<j} M^k; the powers come from log2(T) batched products rather
-than a Python loop over steps.
+The run is x_{k+1} = M x_k + b_k with M = A - B K and b_k = B d + r F_k, F_k the summed
+push force on step k (``sim.disturbances.push_forces``, piecewise constant). In blocks of
+``_CHUNK`` steps from x_a: x_{a+j} = M^j x_a + y_j, where the forced part y_j =
+Σ_{i<j} M^{j-1-i} b_{a+i} is a prefix scan with log2(_CHUNK) batched products (y_j +=
+M^s y_{j-s} for s = 1, 2, 4, ...). So the cost is linear in the steps plus the pushes,
+with no Python loop over either.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from footlab.sim.checks import FootlabError, check_matrix, check_positive, check_vector
-from footlab.sim.design import Design
+from footlab.sim.disturbances import DEFAULT_OFFSETS, Push, check_pushes, push_forces
 from footlab.sim.metrics import Run, cop_from_torque, edge_events, joint_cop
 from footlab.sim.model import plant
 from footlab.sim.params import BalanceParams
 
-DEFAULT_OFFSETS = (0.0, -0.5)  # N m, left and right: the paper's right-ankle miscalibration
 MAX_STEPS = 200_000  # the longest linear run (200 s at 1 kHz)
-_CHUNK = 4096  # steps per block of precomputed powers
-
-
-@dataclass(frozen=True)
-class Push:
-    """A horizontal force on the body at its centre of mass."""
-
-    t: float  # start, s
-    duration: float  # s
-    force: float  # N, + pushes forward
-
-    def __post_init__(self) -> None:
-        for name in ("t", "duration", "force"):
-            if not np.isfinite(getattr(self, name)):
-                raise FootlabError(f"push {name} must be finite; got {getattr(self, name)}")
-        if self.t < 0:
-            raise FootlabError(f"push t must be >= 0 s; got {self.t}")
-        check_positive("push duration", self.duration, "s")
+_CHUNK = 4096  # steps per block: powers of M up to M^_CHUNK only, O(_CHUNK n^2) memory
 
 
 def _powers(M: np.ndarray, T: int) -> np.ndarray:
@@ -58,31 +44,40 @@ def _powers(M: np.ndarray, T: int) -> np.ndarray:
     return P
 
 
+def _scan(b: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """y[j] = Σ_{i<=j} M^{j-i} b[i] for the rows of b [L, n], given P[s] = M^s (s < L)."""
+    y = b.copy()
+    s = 1
+    while s < len(y):
+        y[s:] += y[:-s] @ P[s].T  # the product is formed before the sum: the old y on the right
+        s *= 2
+    return y
+
+
 def simulate(
-    controller: Design | np.ndarray,
+    K,
     params: BalanceParams | None = None,
     offsets=None,
     x0=None,
     duration: float = 10.0,
-    pushes: tuple[Push, ...] | list[Push] = (),
+    pushes: Sequence[Push] = (),
 ) -> Run:
-    """Simulate u = -K x on the linear plant for ``duration`` s.
+    """Simulate u = -K x on the linear plant of ``params`` (default Table I) for ``duration`` s.
 
-    ``controller`` is a ``Design`` (its params are used unless ``params`` is given) or a
-    gain K [feet, feet+2] on the common state. ``offsets`` are the per-ankle offset torques
-    (default left 0, right -0.5 N m); ``x0`` is [θ0, θ̇0] or the full state.
+    ``K`` is the gain [feet, feet + 2] on the common state [θ, θ̇, a_1 .. a_feet] (a
+    ``Design``'s ``K``). ``offsets`` are the per-ankle offset torques, N m (default left 0,
+    right -0.5 for two feet, else 0); ``x0`` is [θ0 rad, θ̇0 rad/s] or the full state;
+    ``pushes`` at most ``sim.disturbances.MAX_PUSHES`` of them.
     """
-    if isinstance(controller, Design):
-        params = params or controller.params
-        K = controller.K
-    else:
-        params = params or BalanceParams()
-        K = np.asarray(controller, float)
-        if K.ndim != 2:
-            raise FootlabError(f"K must be a matrix (feet x feet+2); got shape {K.shape}")
-        K = check_matrix("K", K, (K.shape[0], K.shape[0] + 2), context="(one row per ankle)")
+    params = params or BalanceParams()
+    try:
+        K = np.asarray(K, float)
+    except (TypeError, ValueError):
+        raise FootlabError("K must be a matrix of numbers (feet x feet+2)") from None
+    if K.ndim != 2:
+        raise FootlabError(f"K must be a matrix (feet x feet+2); got shape {K.shape}")
     feet = K.shape[0]
-    A, B = plant(params, feet)
+    K = check_matrix("K", K, (feet, feet + 2), context="(one row per ankle)")
     n = feet + 2
     d = (
         np.array(DEFAULT_OFFSETS if feet == 2 else np.zeros(feet))
@@ -102,29 +97,22 @@ def simulate(
     steps = int(round(duration / params.ts))
     if steps < 1:
         raise FootlabError(f"duration {duration} s is shorter than one time step ({params.ts} s)")
+    force = push_forces(check_pushes(pushes), params.ts, steps)
 
+    A, B = plant(params, feet)
     M = A - B @ K
     push_row = np.zeros(n)
     push_row[1] = params.ts / params.inertia * params.length  # force at the CoM -> θ̇ step
-
-    # Breakpoints where the constant input changes; a push acts on steps [on, off).
-    def step_of(t: float) -> int:  # clamped to the run first, so no overflow
-        return int(round(min(t, duration) / params.ts))
-
-    spans = [(step_of(p.t), step_of(p.t + p.duration), p.force) for p in pushes]
-    cuts = sorted({0, steps, *(s for sp in spans for s in sp[:2])})
-    # Powers in blocks of at most _CHUNK steps keep memory at O(_CHUNK n^2) for any duration.
+    c = B @ d
     P = _powers(M, min(steps, _CHUNK))
-    S = np.concatenate([np.zeros((1, n, n)), np.cumsum(P[:-1], axis=0)])
     X = np.empty((steps + 1, n))
     X[0] = x
-    with np.errstate(all="ignore"):
-        for s0, s1 in zip(cuts[:-1], cuts[1:]):
-            force = sum(f for on, off, f in spans if on <= s0 < off)
-            c = B @ d + push_row * force
-            for a in range(s0, s1, _CHUNK):
-                j = np.arange(1, min(s1 - a, _CHUNK) + 1)
-                X[a + 1 : a + j[-1] + 1] = P[j] @ X[a] + S[j] @ c
+    with np.errstate(all="ignore"):  # a diverging gain overflows to inf: reported, not raised
+        for a in range(0, steps, _CHUNK):
+            L = min(steps - a, _CHUNK)
+            y = _scan(c + force[a : a + L, None] * push_row, P)
+            free = (P[1 : L + 1].reshape(-1, n) @ X[a]).reshape(L, n)  # M^j x_a, j = 1..L
+            X[a + 1 : a + L + 1] = free + y
         tau = -X @ K.T + d
     load = np.full(feet, params.foot_load(feet))
     cop = cop_from_torque(tau, load)
@@ -139,4 +127,4 @@ def simulate(
         integrators=X[:, 2:],
         foot_length=params.foot_length,
     )
-    return Run(**{**run.__dict__, "events": edge_events(run)})
+    return replace(run, events=edge_events(run))

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-FALL_ANGLE = 0.35  # rad (20°): past this lean the body is falling and the linear model is void
+from footlab.sim.params import FALL_ANGLE
 
 
 def foot_names(feet: int) -> list[str]:
@@ -25,12 +25,18 @@ def cop_from_torque(tau: np.ndarray, load: np.ndarray | float) -> np.ndarray:
     return -np.asarray(tau) / load
 
 
-def joint_cop(cop: np.ndarray, load: np.ndarray) -> np.ndarray:
-    """Load-weighted mean of the feet's CoPs (the ZMP of the feet together), m."""
-    load = np.broadcast_to(load, cop.shape)
-    total = load.sum(axis=-1)
+def joint_cop(cop, load) -> np.ndarray:
+    """Load-weighted mean of the feet's CoPs (the ZMP of the feet together), m.
+
+    ``cop`` and ``load`` (N) are [..., feet]. A foot without load (in the air, its CoP NaN)
+    counts for nothing; NaN where no foot carries load.
+    """
+    cop = np.asarray(cop, float)
+    load = np.broadcast_to(np.asarray(load, float), cop.shape)
+    moment = np.einsum("...i,...i->...", np.where(load != 0, cop, 0.0), load)
+    total = np.einsum("...i->...", load)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(total > 0, (cop * load).sum(axis=-1) / np.where(total > 0, total, 1), np.nan)
+        return np.where(total > 0, moment / total, np.nan)
 
 
 @dataclass(frozen=True)

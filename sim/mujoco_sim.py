@@ -1,6 +1,7 @@
-"""The headless MuJoCo simulator: any controller of ``sim.design`` on the biped of ``sim.biped``.
+"""The headless MuJoCo simulator: a linear state-feedback gain on the biped of ``sim.biped``.
 
-One ``BipedSim`` is one robot: create it from ``BipedParams`` and a controller, ``step(n)``,
+One ``BipedSim`` is one robot: create it from ``BipedParams`` and a gain K (a ``Design``'s
+``K``: the caller designs it, this module never does), ``step(n)``,
 read ``state()``/``sensors()``, change the gains, offsets or scenario live, ``push``, ``reset``.
 ``run`` wraps it into a ``sim.metrics.Run`` so the linear and MuJoCo engines share metrics.
 
@@ -16,9 +17,7 @@ number of contacts, the net force the foot exerts on what it touches and its poi
 application (the CoP), all in the world frame (checked on a box on a plane in
 ``tests/test_mujoco.py``). The ground reaction on the foot is minus that force. A foot's
 CoP is reported forward of its ankle (world x), as ``sim.metrics`` expects; its contact
-state is ``air`` (no contact), ``flat`` (3 or more of the sole box's corners touch, or
-one side edge: the body has rolled), or ``toe`` / ``heel`` when only the corners at one
-end touch (CoP more than a quarter foot in front of / behind the ankle). A state must
+state (flat, heel, toe, air) follows ``sim.contact``'s rule. A state must
 hold ``DWELL_STEPS`` steps to count, so contact chatter at an edge does not flood the
 events. Falls (tilt past ``fall_angle``, CoM below half its standing height, or a
 non-finite state) are events too; the motors then go limp and, with ``auto_reset``, the
@@ -32,79 +31,32 @@ into a buffer; CoPs, states and events are computed from that buffer with numpy 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from footlab.sim.biped import FEET, SUPPORT_DEPTH, SUPPORT_PARK, BipedParams, build
-from footlab.sim.checks import FootlabError, check_matrix, check_positive, check_vector
-from footlab.sim.design import Design, design
-from footlab.sim.linear_sim import DEFAULT_OFFSETS, Push
-from footlab.sim.metrics import Run
+from footlab.sim.checks import (
+    FootlabError,
+    check_finite,
+    check_matrix,
+    check_positive,
+    check_type,
+    check_vector,
+)
+from footlab.sim.contact import AIR, CONTACT_STATES, HEEL, TOE, contact_code
+from footlab.sim.disturbances import DEFAULT_OFFSETS, Noise, Push, Scenario, check_pushes, push_forces
+from footlab.sim.disturbances import SCENARIOS as SCENARIOS  # re-exported: server/lab.py reads it here
+from footlab.sim.metrics import Run, joint_cop
 from footlab.sim.params import BalanceParams
 
-CONTACT_STATES = ("flat", "heel", "toe", "air")  # codes 0..3 in the state arrays
-_ENTER_EVENT = {1: "toe_lift", 2: "heel_lift", 3: "airborne"}  # entering heel-only: the toe lifted
+_ENTER_EVENT = {HEEL: "toe_lift", TOE: "heel_lift", AIR: "airborne"}  # on the heel only: the toe lifted
 DWELL_STEPS = 10  # a contact state counts once it has held this many steps (10 ms)
 LOW_FRACTION = 0.5  # fallen if the body's CoM drops below this fraction of its standing height
 MAX_STEPS = 600_000  # longest run (10 min at 1 kHz)
 CHUNK = 8192  # steps per inner loop call (bounds the buffers)
 MAX_EVENTS = 10_000  # a live sim keeps the latest events only
-
-SCENARIOS = {
-    "short_foot": "one foot's contact region shortened (its sole cut at heel and/or toe)",
-    "compliant_pad": "one foot stands on a compliant pad (a soft contact)",
-    "raised_support": "one foot's support rises by `height` over `ramp` seconds",
-    "removed_support": "one foot's support disappears (its contacts are switched off)",
-}
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A support change under one foot, switched on at time ``t`` (in ``run``) or live."""
-
-    kind: str  # one of SCENARIOS
-    foot: str = "right"  # "left" | "right"
-    t: float = 0.0  # s, when ``run`` switches it on
-    heel_cut: float = 0.03  # m of sole removed at the heel (short_foot)
-    toe_cut: float = 0.0  # m of sole removed at the toe (short_foot)
-    pad_timeconst: float = 0.1  # s, contact time constant of the pad (floor: 0.02): 2.5 mm sink
-    pad_dampratio: float = 1.0  # damping ratio of the pad
-    height: float = 0.003  # m the support rises (raised_support); the body rolls by height / stance
-    ramp: float = 0.5  # s over which it rises
-
-    def __post_init__(self) -> None:
-        if self.kind not in SCENARIOS:
-            raise FootlabError(f"unknown scenario {self.kind!r}; choose one of {sorted(SCENARIOS)}")
-        if self.foot not in FEET:
-            raise FootlabError(f"scenario foot must be 'left' or 'right'; got {self.foot!r}")
-        if not math.isfinite(self.t) or self.t < 0:
-            raise FootlabError(f"scenario t must be >= 0 s; got {self.t}")
-        for name in ("heel_cut", "toe_cut"):
-            v = getattr(self, name)
-            if not math.isfinite(v) or v < 0:
-                raise FootlabError(f"{name} must be >= 0 m; got {v}")
-        for name, unit in (("pad_timeconst", "s"), ("pad_dampratio", ""), ("height", "m"), ("ramp", "s")):
-            check_positive(name, getattr(self, name), unit)
-
-
-@dataclass(frozen=True)
-class Noise:
-    """Gaussian sensor noise (standard deviations) on what the controller reads."""
-
-    theta: float = 0.0  # rad
-    theta_dot: float = 0.0  # rad/s
-    torque: float = 0.0  # N m, on each measured ankle torque fed to the integrators
-
-    def __post_init__(self) -> None:
-        for name in ("theta", "theta_dot", "torque"):
-            v = getattr(self, name)
-            if not math.isfinite(v) or v < 0:
-                raise FootlabError(f"noise {name} must be >= 0; got {v}")
-
-    @property
-    def active(self) -> bool:
-        return self.theta > 0 or self.theta_dot > 0 or self.torque > 0
 
 
 @dataclass(frozen=True)
@@ -134,27 +86,33 @@ class Sensors:
     fallen: bool
 
 
-def _as_gain(controller, params: BipedParams) -> tuple[np.ndarray, str]:
-    if isinstance(controller, Design):
-        if controller.feet != 2:
-            raise FootlabError(f"the biped has 2 feet; the design is for {controller.feet}")
-        return np.asarray(controller.K, float), controller.case
-    if isinstance(controller, str):
-        d = design(controller, params.balance)
-        return np.asarray(d.K, float), controller
-    K = check_matrix(
-        "K", controller, (2, 4), context="(one row per ankle, states theta, theta_dot, a_left, a_right)"
+def _gain(K) -> np.ndarray:
+    """The 2 x 4 gain on [θ, θ̇, a_left, a_right]; a case name is designed by the caller."""
+    if isinstance(K, str):
+        raise FootlabError(
+            f"the controller must be a 2 x 4 gain K; design case {K!r} first (footlab.design(...).K)"
+        )
+    try:
+        shape = np.shape(K)
+    except ValueError:  # ragged: check_matrix says so
+        shape = ()
+    if len(shape) == 2 and shape[0] != 2 and shape[1] == shape[0] + 2:
+        raise FootlabError(f"the biped has 2 feet; the gain K is for {shape[0]} feet (shape {shape})")
+    return check_matrix(
+        "K", K, (2, 4), context="(one row per ankle, states theta, theta_dot, a_left, a_right)"
     )
-    return K, "custom"
 
 
 class BipedSim:
-    """A live MuJoCo biped under linear state feedback. Never raises from ``step``."""
+    """A live MuJoCo biped under linear state feedback u = -K x + d. Never raises from ``step``.
+
+    ``controller`` is the gain K [2, 4] on [θ, θ̇, a_left, a_right] (required).
+    """
 
     def __init__(
         self,
         params: BipedParams | None = None,
-        controller: Design | np.ndarray | str = "coupled",
+        controller=None,
         offsets=DEFAULT_OFFSETS,
         scenario: Scenario | None = None,
         noise: Noise | None = None,
@@ -265,10 +223,11 @@ class BipedSim:
         self._stable = [0, 0]
 
     # -- live controls --------------------------------------------------------------------
-    def set_controller(self, controller: Design | np.ndarray | str) -> None:
-        """New gains (a ``Design``, a case name or a 2 x 4 K); the integrators carry over."""
-        K, self.case = _as_gain(controller, self.params)
-        self.K = K
+    def set_controller(self, controller) -> None:
+        """New gains: a 2 x 4 K (e.g. a ``Design``'s ``K``); the integrators carry over."""
+        if controller is None:
+            raise FootlabError("BipedSim needs a gain K (2 x 4), e.g. footlab.design('coupled').K")
+        self.K = K = _gain(controller)
         self._k = [float(v) for v in K.ravel()]
 
     def set_offsets(self, offsets) -> None:
@@ -280,8 +239,8 @@ class BipedSim:
         self.model.actuator_ctrlrange[:] = (-lim, lim)
 
     def set_noise(self, noise: Noise | None) -> None:
-        if noise is not None and not isinstance(noise, Noise):
-            raise FootlabError(f"noise must be a sim.mujoco_sim.Noise or None; got {type(noise).__name__}")
+        if noise is not None:
+            check_type("noise", noise, Noise, "footlab.sim.disturbances.Noise or None")
         self.noise = noise or Noise()
 
     def push(self, force: float, duration: float = 0.1, lateral: float = 0.0) -> None:
@@ -290,8 +249,11 @@ class BipedSim:
         engine pushes. The point and moment are fixed at the push's start (the body turns
         by far less than a degree during a push it survives)."""
         Push(0.0, duration, force)  # validates force and duration
-        if not math.isfinite(lateral):
-            raise FootlabError(f"push lateral must be finite; got {lateral}")
+        self._apply_push(force, check_finite("push lateral", lateral))
+        self._push_until = self._steps + max(1, int(round(duration / self.ts)))
+
+    def _apply_push(self, force: float, lateral: float = 0.0) -> None:
+        """Apply a horizontal force (N) at height l above the ankle axis from now on."""
         d = self.data
         body = self._body
         R = d.xmat[body].reshape(3, 3)
@@ -299,14 +261,11 @@ class BipedSim:
         F = np.array([float(force), float(lateral), 0.0])
         d.xfrc_applied[body, :3] = F
         d.xfrc_applied[body, 3:] = np.cross(point - d.xipos[body], F)  # xfrc acts at the CoM
-        self._push_until = self._steps + max(1, int(round(duration / self.ts)))
 
     def set_scenario(self, scenario: Scenario | None) -> None:
         """Switch the support change now (None: back to two flat feet on the floor)."""
-        if scenario is not None and not isinstance(scenario, Scenario):
-            raise FootlabError(
-                f"scenario must be a sim.mujoco_sim.Scenario or None; got {type(scenario).__name__}"
-            )
+        if scenario is not None:
+            check_type("scenario", scenario, Scenario, "footlab.sim.disturbances.Scenario or None")
         m = self.model
         for s in FEET:
             g = self._geom[f"{s}_foot"]
@@ -490,25 +449,14 @@ class BipedSim:
         found = np.stack(found, 1)
         cop = np.stack(cop, 1)
         load = np.stack(load, 1)
-        # 1-2 contacts: the sole's heel corners (CoP behind the ankle), toe corners (in front),
-        # or one side edge (CoP mid-foot: sagittally still flat, the body has rolled).
-        edge = self.params.foot_length / 4
-        state = np.where(
-            found == 0, 3, np.where((found >= 3) | (np.abs(cop) < edge), 0, np.where(cop > 0, 2, 1))
-        )
-        total = load.sum(1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            joint = np.where(
-                total > 0, np.nansum(np.nan_to_num(cop) * load, 1) / np.where(total > 0, total, 1), np.nan
-            )
         out.update(
             found=found,
             grf=np.stack(grf, 1),
             load=load,
             cop=cop,
             cop_world=np.stack(copw, 1),
-            state=state,
-            cop_joint=joint,
+            state=contact_code(found, cop, self.params.foot_length),
+            cop_joint=joint_cop(cop, load),
         )
         return out
 
@@ -518,10 +466,7 @@ class BipedSim:
         decode is about a fifth of a live session's tick)."""
         found = rec[:, self._c_found]
         cop = rec[:, self._c_copx] - rec[:, self._c_ankle]  # where found == 0 the state is air anyway
-        edge = self.params.foot_length / 4
-        return np.where(
-            found == 0, 3, np.where((found >= 3) | (np.abs(cop) < edge), 0, np.where(cop > 0, 2, 1))
-        )
+        return contact_code(found, cop, self.params.foot_length)
 
     def _contact_events(self, rec: np.ndarray, base: int) -> None:
         st = self._contact_states(rec)
@@ -596,16 +541,15 @@ class BipedSim:
             row = self._last
         # One row: decode()'s rules on Python floats (numpy on 1-row arrays costs ~10x more).
         r = row.tolist()
-        edge = self.params.foot_length / 4
+        foot_length = self.params.foot_length
         feet, loads, cops = {}, [], []
         for name, c, a in zip(FEET, self._i_contact, self._i_ankle, strict=True):
             n = r[c]
             grf = (-r[c + 1], -r[c + 2], -r[c + 3])  # the sensor gives the foot's force on the floor
             load = grf[2] if n > 0 else 0.0
             cop = r[c + 7] - r[a] if n > 0 else math.nan
-            state = 3 if n == 0 else 0 if (n >= 3 or abs(cop) < edge) else 2 if cop > 0 else 1
             feet[name] = FootSensors(
-                contact=CONTACT_STATES[state],
+                contact=CONTACT_STATES[contact_code(n, cop, foot_length)],
                 contacts=int(n),
                 grf=grf,
                 load=load,
@@ -614,12 +558,7 @@ class BipedSim:
             )
             loads.append(load)
             cops.append(cop)
-        total = loads[0] + loads[1]
-        if total > 0:
-            m0, m1 = (_finite(cp) * ld for cp, ld in zip(cops, loads, strict=True))  # nan_to_num
-            joint = ((0.0 if m0 != m0 else m0) + (0.0 if m1 != m1 else m1)) / total  # nansum
-        else:
-            joint = math.nan
+        joint = float(joint_cop(cops, loads))
         tau = tuple(float(v) for v in self.data.actuator_force[:2])
         return Sensors(
             t=self.t,
@@ -634,57 +573,45 @@ class BipedSim:
         )
 
 
-def _finite(x: float) -> float:
-    """np.nan_to_num for one float: nan -> 0, ±inf -> ±the largest float."""
-    if x != x:
-        return 0.0
-    if x in (math.inf, -math.inf):
-        return math.copysign(np.finfo(float).max, x)
-    return x
-
-
 def run(
-    controller: Design | np.ndarray | str = "coupled",
+    controller,
     params: BipedParams | BalanceParams | None = None,
     offsets=None,
     x0=None,
     duration: float = 10.0,
-    pushes: tuple[Push, ...] | list[Push] = (),
-    scenarios: tuple[Scenario, ...] | list[Scenario] = (),
+    pushes: Sequence[Push] = (),
+    scenarios: Sequence[Scenario] = (),
     noise: Noise | None = None,
     seed: int = 0,
     auto_reset: bool = True,
     torque_limit: float | None = None,
 ) -> Run:
-    """Simulate ``duration`` s on the biped and return a ``sim.metrics.Run``.
+    """Simulate the gain ``controller`` (K, 2 x 4) for ``duration`` s on the biped; a ``sim.metrics.Run``.
 
     Arguments as ``sim.linear_sim.simulate`` plus ``scenarios`` (each switched on at its
-    ``t``; a later one replaces an earlier one), ``noise``, ``auto_reset`` and
-    ``torque_limit`` (N m per ankle). The Run's
-    ``tau`` is the applied ankle torque, ``cop``/``load`` the measured per-foot CoP and
-    vertical load, ``events`` the contact and fall events, and ``extra_series`` holds
-    ``contact_left``/``contact_right`` (flat | heel | toe | air per sample).
+    ``t``; a later one replaces an earlier one), ``noise`` (drawn from ``seed``),
+    ``auto_reset`` and ``torque_limit`` (N m per ankle; default that of ``params``). Pushes
+    add up where they overlap, as on the linear engine. The Run's ``tau`` is the applied
+    ankle torque, ``cop``/``load`` the measured per-foot CoP and vertical load, ``events``
+    the contact and fall events, and ``extra_series`` holds ``contact_left``/``contact_right``
+    (flat | heel | toe | air per sample).
 
     ``params`` may be a ``BalanceParams`` (the biped's other fields at their defaults), as
-    the linear engine takes; None uses the Design's. ``x0`` is [θ0, θ̇0] or the full
+    the linear engine takes; default Table I. ``x0`` is [θ0, θ̇0] or the full
     [θ0, θ̇0, a_left0, a_right0].
     """
     if isinstance(params, BalanceParams):
         params = BipedParams(balance=params)
-    if params is None:
-        params = BipedParams(balance=controller.params) if isinstance(controller, Design) else BipedParams()
+    params = params or BipedParams()
     duration = check_positive("duration", duration, "s")
     steps = int(round(duration / params.balance.ts))
     if steps < 1:
         raise FootlabError(f"duration {duration} s is shorter than one time step ({params.balance.ts} s)")
     if steps > MAX_STEPS:
         raise FootlabError(f"duration / ts = {steps} steps exceeds the limit of {MAX_STEPS}")
-    for p in pushes:
-        if not isinstance(p, Push):
-            raise FootlabError(f"pushes must be sim.linear_sim.Push; got {type(p).__name__}")
+    pushes = check_pushes(pushes)
     for sc in scenarios:
-        if not isinstance(sc, Scenario):
-            raise FootlabError(f"scenarios must be sim.mujoco_sim.Scenario; got {type(sc).__name__}")
+        check_type("each scenario", sc, Scenario, "footlab.sim.disturbances.Scenario")
     sim = BipedSim(
         params,
         controller,
@@ -693,7 +620,8 @@ def run(
         seed=seed,
         auto_reset=auto_reset,
     )
-    sim.set_torque_limit(torque_limit)
+    if torque_limit is not None:
+        sim.set_torque_limit(torque_limit)
     if x0 is not None:
         x0 = np.asarray(x0, float)
         x0 = check_vector("x0", x0, x0.size if x0.size in (2, 4) else 2, context="([θ0, θ̇0] or 4 states)")
@@ -702,17 +630,18 @@ def run(
             sim._a = [float(x0[2]), float(x0[3])]
     ts = sim.ts
     T = steps + 1
-    actions: dict[int, list] = {}
-    for p in pushes:
-        actions.setdefault(int(round(p.t / ts)), []).append(("push", p))
+    # The summed push force per step, as the linear engine applies it; set where it changes.
+    force = push_forces(pushes, ts, T)
+    changes = np.flatnonzero(np.diff(force, prepend=0.0))
+    actions: dict[int, list] = {int(k): [("force", float(force[k]))] for k in changes}
     for sc in scenarios:
         actions.setdefault(int(round(sc.t / ts)), []).append(("scenario", sc))
     cuts = sorted({0, T, *(k for k in actions if 0 <= k < T)})
     rec = np.empty((T, sim._ns + 3))
     for s0, s1 in zip(cuts[:-1], cuts[1:], strict=True):
         for kind, obj in actions.get(s0, []):
-            if kind == "push":
-                sim.push(obj.force, obj.duration)
+            if kind == "force":
+                sim._apply_push(obj)
             else:
                 sim.set_scenario(replace(obj))
         for c0 in range(s0, s1, CHUNK):

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 from footlab.sim.checks import FootlabError, check_positive
 
+FALL_ANGLE = 0.35  # rad (20°): a body leaning further is falling (and the linear model is void)
+
 
 @dataclass(frozen=True)
 class BalanceParams:

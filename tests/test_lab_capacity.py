@@ -11,6 +11,7 @@ import numpy as np
 
 from footlab.server.lab import LabView
 from footlab.server.session import LabSession, Scheduler, Ticker
+from footlab.sim.design import design
 from footlab.sim.mujoco_sim import CONTACT_STATES, BipedSim
 
 
@@ -21,7 +22,7 @@ def same(a: float, b: float) -> bool:
 def rocking_run() -> tuple[BipedSim, np.ndarray]:
     """Independent ankles with a large miscalibration: the feet rock onto heel and toe,
     lift, the biped falls and is reset: every contact state appears."""
-    sim = BipedSim(controller="independent", offsets=(0.0, -6.0))
+    sim = BipedSim(controller=design("independent").K, offsets=(0.0, -6.0))
     rec = np.zeros((20_000, sim._ns + 3))
     for c in range(0, len(rec), 1000):
         sim._advance(rec[c : c + 1000])
@@ -36,7 +37,7 @@ def test_contact_states_are_decodes_states_on_every_step():
 
 
 def test_one_row_sensors_agree_with_the_vectorised_decode():
-    sim = BipedSim(controller="independent", offsets=(0.0, -6.0))
+    sim = BipedSim(controller=design("independent").K, offsets=(0.0, -6.0))
     seen = set()
     for _ in range(3000):
         sim.step(7)

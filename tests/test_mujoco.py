@@ -13,18 +13,22 @@ import pytest
 from footlab.sim.biped import BipedParams, body_inertial, build
 from footlab.sim.checks import FootlabError
 from footlab.sim.design import design
-from footlab.sim.linear_sim import Push, simulate
+from footlab.sim.disturbances import Noise, Push, Scenario
+from footlab.sim.linear_sim import simulate
 from footlab.sim.metrics import series, summarise
-from footlab.sim.mujoco_sim import BipedSim, Noise, Scenario, run
+from footlab.sim.mujoco_sim import BipedSim, run
 from footlab.sim.params import BalanceParams
 
 P = BipedParams()
 TABLE_I = BalanceParams()
 
 
+COUPLED = design("coupled", P.balance).K  # the gain every live-sim test below runs
+
+
 @pytest.fixture(scope="module")
 def designs():
-    return {case: design(case, P.balance) for case in ("coupled", "sum", "difference", "independent")}
+    return {case: design(case, P.balance).K for case in ("coupled", "sum", "difference", "independent")}
 
 
 def settled(model, seconds=0.3):
@@ -146,7 +150,7 @@ def test_contact_sensor_on_a_box_on_a_plane():
 
 
 def test_quiet_stance_sensing():
-    s = BipedSim(P, "coupled", offsets=(0.0, 0.0)).sensors()
+    s = BipedSim(P, COUPLED, offsets=(0.0, 0.0)).sensors()
     w = (P.body_mass / 2 + P.foot_mass) * P.balance.g
     for name, f in s.feet.items():
         assert f.contact == "flat" and f.contacts == 4, f"{name} foot must stand flat on its 4 corners"
@@ -247,7 +251,7 @@ def test_coupled_survives_a_2_newton_second_push(designs):
 def test_sideways_it_is_passively_stable_through_the_stance_width():
     """No ankle acts in the frontal plane (Sec. V): a sideways shove rolls the body onto
     one foot, and the 20 cm stance brings it back by gravity alone."""
-    sim = BipedSim(P, "coupled", offsets=(0.0, 0.0), auto_reset=False)
+    sim = BipedSim(P, COUPLED, offsets=(0.0, 0.0), auto_reset=False)
     sim.step(100)
     sim.push(0.0, 0.1, lateral=60.0)
     sim.step(600)
@@ -259,7 +263,7 @@ def test_sideways_it_is_passively_stable_through_the_stance_width():
 
 
 def test_a_big_push_is_a_fall_and_the_sim_resets_itself():
-    sim = BipedSim(P, "coupled", reset_delay=0.3)
+    sim = BipedSim(P, COUPLED, reset_delay=0.3)
     sim.step(100)
     sim.push(300.0, 0.2)
     sim.step(2500)
@@ -272,7 +276,7 @@ def test_a_big_push_is_a_fall_and_the_sim_resets_itself():
 
 
 def test_a_non_finite_state_is_a_fall_not_a_crash():
-    sim = BipedSim(P, "coupled", auto_reset=False)
+    sim = BipedSim(P, COUPLED, auto_reset=False)
     sim._a = [math.nan, 0.0]  # as if the integrators had blown up (without making MuJoCo log)
     sim.step(5)
     assert [e["kind"] for e in sim.events] == ["fall"] and sim.fall_reason == "non-finite state"
@@ -280,7 +284,7 @@ def test_a_non_finite_state_is_a_fall_not_a_crash():
 
 
 def test_support_scenarios_switch_mid_run():
-    sim = BipedSim(P, "coupled", offsets=(0.0, 0.0), reset_delay=0.2)
+    sim = BipedSim(P, COUPLED, offsets=(0.0, 0.0), reset_delay=0.2)
     sim.step(200)
     sim.set_scenario(Scenario("short_foot", foot="left", heel_cut=0.03))
     sim.step(500)
@@ -322,7 +326,7 @@ def test_run_is_a_metrics_run_with_contact_series(designs):
 
 
 def test_run_switches_scenarios_at_their_times():
-    r = run("coupled", TABLE_I, duration=1.0, scenarios=[Scenario("removed_support", foot="left", t=0.4)])
+    r = run(COUPLED, TABLE_I, duration=1.0, scenarios=[Scenario("removed_support", foot="left", t=0.4)])
     air = [e for e in r.events if e["kind"] == "airborne"]
     assert air and air[0]["foot"] == "left" and 0.4 <= air[0]["t"] < 0.5, (
         f"left foot airborne after 0.4 s: {r.events}"
@@ -332,10 +336,10 @@ def test_run_switches_scenarios_at_their_times():
 
 
 def test_gains_and_offsets_change_live():
-    sim = BipedSim(P, "sum")
+    sim = BipedSim(P, design("sum", P.balance).K)
     sim.step(3000)
     assert abs(sim.sensors().feet["left"].cop - sim.sensors().feet["right"].cop) > 2e-3
-    sim.set_controller(design("coupled", P.balance))
+    sim.set_controller(COUPLED)
     sim.set_offsets((0.0, -0.5))
     sim.step(8000)
     s = sim.sensors()
@@ -370,9 +374,9 @@ def test_bad_controller_scenario_and_run_arguments():
         BipedSim(P, np.zeros((2, 3)))
     with pytest.raises(FootlabError, match="unknown scenario 'flood'"):
         Scenario("flood")
-    with pytest.raises(FootlabError, match="scenario foot must be 'left' or 'right'; got 'middle'"):
+    with pytest.raises(FootlabError, match="unknown scenario foot 'middle'; choose one of 'left', 'right'"):
         Scenario("short_foot", foot="middle")
     with pytest.raises(FootlabError, match="offsets must have length 2"):
-        run("coupled", offsets=(1.0,), duration=0.01)
+        run(COUPLED, offsets=(1.0,), duration=0.01)
     with pytest.raises(FootlabError, match="short_foot leaves"):
-        BipedSim(P).set_scenario(Scenario("short_foot", heel_cut=0.06, toe_cut=0.04))
+        BipedSim(P, COUPLED).set_scenario(Scenario("short_foot", heel_cut=0.06, toe_cut=0.04))

@@ -6,7 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from footlab.sim import BalanceParams, FootlabError, design
-from footlab.sim.linear_sim import Push, simulate
+from footlab.sim.disturbances import Push
+from footlab.sim.linear_sim import simulate
 from footlab.sim.metrics import summarise
 
 P = BalanceParams()
@@ -16,7 +17,7 @@ D_R = -0.5  # the paper's right-ankle miscalibration, N m
 
 
 def run(case, **kw):
-    r = simulate(design(case), **kw)
+    r = simulate(design(case).K, **kw)
     return r, summarise(r)
 
 
@@ -69,7 +70,7 @@ def test_case4_coupled_brings_both_to_zero():
 def test_eq6_difference_of_integrators_decays_geometrically():
     d = design("coupled")
     I1, I2 = d.K[0, 2], d.K[0, 3]
-    r = simulate(d, offsets=[0, 0], x0=[0, 0, 1.0, -1.0], duration=1.0)
+    r = simulate(d.K, offsets=[0, 0], x0=[0, 0, 1.0, -1.0], duration=1.0)
     k = np.arange(r.t.size)
     np.testing.assert_allclose(
         r.integrators[:, 0] - r.integrators[:, 1], 2 * (1 + P.ts * (I2 - I1)) ** k, rtol=1e-9
@@ -81,10 +82,10 @@ def test_eq6_difference_of_integrators_decays_geometrically():
 
 def test_push_impulse_enters_as_a_force_at_the_centre_of_mass():
     f = 20.0
-    r = simulate(design("coupled"), offsets=[0, 0], duration=0.01, pushes=[Push(0.0, P.ts, f)])
+    r = simulate(design("coupled").K, offsets=[0, 0], duration=0.01, pushes=[Push(0.0, P.ts, f)])
     assert r.theta_dot[1] == pytest.approx(P.ts * f * P.length / P.inertia, rel=1e-12)
     assert r.integrators[1].tolist() == [0, 0], "a push is not an ankle torque"
-    s = summarise(simulate(design("coupled"), duration=10, pushes=[Push(1.0, 0.2, 40.0)]))
+    s = summarise(simulate(design("coupled").K, duration=10, pushes=[Push(1.0, 0.2, 40.0)]))
     assert s["peak"]["theta"] > 1e-3 and abs(s["final"]["theta"]) < 1e-4
 
 
@@ -108,7 +109,7 @@ def test_step_by_step_recursion_agrees():
     # the doubling shortcut against the plain loop x+ = A x + B (-K x + d)
     d = design("difference")
     A, B = d.plant
-    r = simulate(d, x0=[0.01, -0.02], duration=0.3)
+    r = simulate(d.K, x0=[0.01, -0.02], duration=0.3)
     x = np.array([0.01, -0.02, 0, 0])
     for k in range(r.t.size):
         np.testing.assert_allclose(r.theta[k], x[0], rtol=1e-9, atol=1e-14)
@@ -121,15 +122,15 @@ def test_unstable_gain_diverges_without_crashing():
 
 
 def test_n_feet_and_bad_input():
-    r = simulate(design("coupled", feet=3), offsets=[0, 0, -0.5])
+    r = simulate(design("coupled", feet=3).K, offsets=[0, 0, -0.5])
     assert abs(r.cop[-1]).max() < 1e-5 and r.tau.shape[1] == 3
     with pytest.raises(
         FootlabError, match=r"offsets must have length 2 \(one offset torque per ankle, N m\)"
     ):
-        simulate(design(), offsets=[0.0])
+        simulate(design().K, offsets=[0.0])
     with pytest.raises(FootlabError, match="duration must be finite and > 0 s"):
-        simulate(design(), duration=float("nan"))
+        simulate(design().K, duration=float("nan"))
     with pytest.raises(FootlabError, match="exceeds the limit of 200000"):
-        simulate(design(), duration=1e4)
+        simulate(design().K, duration=1e4)
     with pytest.raises(FootlabError, match="push duration must be finite and > 0 s"):
         Push(1.0, 0.0, 5.0)

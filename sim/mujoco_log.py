@@ -1,0 +1,104 @@
+"""MuJoCo's warnings, into footlab's log (``logging.getLogger("footlab.mujoco")``).
+
+By default MuJoCo prints each warning to stderr and appends it to ``MUJOCO_LOG.TXT`` in the
+working directory. A diverging gain in a live lab falls and resets every half second, each
+time with the same warning ("Nan, Inf or huge value in QACC ..."): the file grows without
+bound wherever the server was started. ``install()`` hands MuJoCo a Python warning callback
+(``mujoco.set_mju_user_warning``, process-wide) and switches MuJoCo's own file and console
+output off (``mujoco.MjLogConfig``, where the bindings have it).
+
+Repeats are rate-limited: the first warning of each kind (its text with the numbers taken
+out) is logged at once; further ones within ``INTERVAL`` are counted, and the next one after
+it is logged with that count. What is still counted when the process exits is logged then.
+So a warning repeated forever costs at most one record per kind per ``INTERVAL``.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import re
+import threading
+import time
+from collections.abc import Callable
+
+log = logging.getLogger("footlab.mujoco")
+
+INTERVAL = 60.0  # s between two records of the same kind of warning
+MAX_KINDS = 100  # kinds of warning told apart; any further kind shares one entry
+MAX_CHARS = 500  # of one warning's text in the log
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+class RateLimitedLog:
+    """A warning sink that logs the first of each kind and then at most one per ``interval``."""
+
+    def __init__(
+        self,
+        logger: logging.Logger = log,
+        interval: float = INTERVAL,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.logger, self.interval, self.clock = logger, interval, clock
+        self._lock = threading.Lock()
+        self._kinds: dict[str, list] = {}  # kind -> [time of its last record, repeats since, last text]
+
+    def __call__(self, message: str) -> None:
+        try:  # called from inside MuJoCo: nothing may escape
+            self._warn(str(message).strip()[:MAX_CHARS])
+        except Exception:  # a broken log must not break the simulation
+            pass
+
+    def _warn(self, text: str) -> None:
+        kind = _NUMBER.sub("#", text)
+        with self._lock:
+            now = self.clock()
+            if kind not in self._kinds and len(self._kinds) >= MAX_KINDS:
+                kind = "(other)"
+            entry = self._kinds.get(kind)
+            if entry is None:
+                self._kinds[kind] = [now, 0, text]
+                repeats = None
+            elif now - entry[0] >= self.interval:
+                repeats, since = entry[1], now - entry[0]
+                entry[:] = [now, 0, text]
+            else:
+                entry[1] += 1
+                entry[2] = text
+                return
+        if repeats:
+            self.logger.warning("MuJoCo: %s (and %d like it in the %.0f s before)", text, repeats, since)
+        else:
+            self.logger.warning("MuJoCo: %s", text)
+
+    def flush(self) -> None:
+        """Log what has been counted but not yet told."""
+        with self._lock:
+            pending = [(e[2], e[1]) for e in self._kinds.values() if e[1]]
+            for e in self._kinds.values():
+                e[1] = 0
+        for text, repeats in pending:
+            self.logger.warning("MuJoCo: %s (repeated %d more times)", text, repeats)
+
+
+_sink = RateLimitedLog()
+_installed = False
+_install_lock = threading.Lock()
+
+
+def install() -> None:
+    """Route MuJoCo's warnings to ``footlab.mujoco`` (idempotent; ``sim.biped.build`` calls it)."""
+    global _installed
+    with _install_lock:
+        if _installed:
+            return
+        import mujoco
+
+        mujoco.set_mju_user_warning(_sink)
+        if hasattr(mujoco, "MjLogConfig"):  # newer bindings: MuJoCo's own log file and console, off
+            cfg = mujoco.MjLogConfig.get()
+            cfg.logto_file = False
+            cfg.logto_console = False
+            cfg.set()
+        atexit.register(_sink.flush)
+        _installed = True
