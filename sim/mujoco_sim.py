@@ -47,7 +47,7 @@ from footlab.sim.checks import (
 )
 from footlab.sim.contact import AIR, CONTACT_STATES, HEEL, TOE, contact_code
 from footlab.sim.disturbances import DEFAULT_OFFSETS, Noise, Push, Scenario, check_pushes, push_forces
-from footlab.sim.disturbances import SCENARIOS as SCENARIOS  # re-exported: server/lab.py reads it here
+from footlab.sim.disturbances import SCENARIOS as SCENARIOS  # re-exported: server/gui.py reads it here
 from footlab.sim.metrics import Run, joint_cop
 from footlab.sim.params import BalanceParams
 
