@@ -86,6 +86,15 @@ class Claim:
                 return n.value
         raise KeyError(f"claim {self.id} has no number {name!r}; it has {[n.name for n in self.numbers]}")
 
+    @classmethod
+    def from_dict(cls, d: dict) -> Claim:
+        """The ``Claim`` of one entry of results.json (non-finite numbers read back as None)."""
+        numbers = tuple(Number(n["name"], n["value"], n["unit"], n["note"]) for n in d["numbers"])
+        return cls(
+            d["id"], d["where"], d["claim"], numbers, d["verdict"], d["tolerance"],
+            d["reading"], d["reading_verdict"], d["notes"],
+        )  # fmt: skip
+
     def to_dict(self) -> dict:
         return {
             "id": self.id,

@@ -71,6 +71,11 @@ class RateLimitedLog:
         else:
             self.logger.warning("MuJoCo: %s", text)
 
+    def reset(self) -> None:
+        """Forget every kind seen (the next warning of each is logged at once)."""
+        with self._lock:
+            self._kinds.clear()
+
     def flush(self) -> None:
         """Log what has been counted but not yet told."""
         with self._lock:
@@ -81,7 +86,7 @@ class RateLimitedLog:
             self.logger.warning("MuJoCo: %s (repeated %d more times)", text, repeats)
 
 
-_sink = RateLimitedLog()
+SINK = RateLimitedLog()  # the one MuJoCo calls
 _installed = False
 _install_lock = threading.Lock()
 
@@ -94,11 +99,11 @@ def install() -> None:
             return
         import mujoco
 
-        mujoco.set_mju_user_warning(_sink)
+        mujoco.set_mju_user_warning(SINK)
         if hasattr(mujoco, "MjLogConfig"):  # newer bindings: MuJoCo's own log file and console, off
             cfg = mujoco.MjLogConfig.get()
             cfg.logto_file = False
             cfg.logto_console = False
             cfg.set()
-        atexit.register(_sink.flush)
+        atexit.register(SINK.flush)
         _installed = True

@@ -4,12 +4,14 @@ Sarcos Primus."""
 
 from __future__ import annotations
 
+import logging
 import math
 
 import mujoco
 import numpy as np
 import pytest
 
+from footlab.sim import mujoco_log
 from footlab.sim.biped import BipedParams, body_inertial, build
 from footlab.sim.checks import FootlabError
 from footlab.sim.design import design
@@ -380,3 +382,123 @@ def test_bad_controller_scenario_and_run_arguments():
         run(COUPLED, offsets=(1.0,), duration=0.01)
     with pytest.raises(FootlabError, match="short_foot leaves"):
         BipedSim(P, COUPLED).set_scenario(Scenario("short_foot", heel_cut=0.06, toe_cut=0.04))
+
+
+# -- the full state, noise, pushes that overlap, the torque limit of the parameters ------------
+
+
+def test_run_starts_from_a_full_four_state_x0(designs):
+    K = designs["coupled"]
+    x0 = [0.0, 0.0, 1.0, -1.0]  # integrators only: the first command is -K x0
+    r = run(K, P, x0=x0, duration=0.05, offsets=(0.0, 0.0), auto_reset=False)
+    np.testing.assert_allclose(r.tau[0], -K @ np.array(x0), rtol=1e-3, atol=1e-3)
+    assert r.integrators[0] == pytest.approx(x0[2:]), "the first command reads x0's integrators"
+    assert r.integrators[1] == pytest.approx(np.array(x0[2:]) + TABLE_I.ts * r.tau[0], rel=1e-9), (
+        "which then add the torque applied"
+    )
+    lean = run(K, P, x0=[0.01, 0.0, 0.0, 0.0], duration=0.01, auto_reset=False)
+    assert lean.theta[0] == pytest.approx(0.01, rel=1e-3)
+    with pytest.raises(
+        FootlabError, match=r"x0 must have length 2 \(\[θ0, θ̇0\] or 4 states\); got shape \(3,\)"
+    ):
+        run(K, P, x0=[0.0, 0.0, 1.0], duration=0.01)
+
+
+def test_noise_is_reproducible_from_its_seed_and_from_any_split_of_the_steps(designs):
+    K, noise = designs["coupled"], Noise(theta=2e-4, theta_dot=1e-3, torque=0.05)
+    a = run(K, P, duration=0.6, noise=noise, seed=7)
+    b = run(K, P, duration=0.6, noise=noise, seed=7)
+    c = run(K, P, duration=0.6, noise=noise, seed=8)
+    np.testing.assert_array_equal(a.tau, b.tau)
+    np.testing.assert_array_equal(a.integrators, b.integrators)
+    assert np.abs(a.tau - c.tau).max() > 1e-3, "another seed, other noise"
+    quiet = run(K, P, duration=0.6)
+    assert np.abs(a.tau - quiet.tau).max() > 1e-3, "the noise reaches the controller"
+    # A live sim stepped in lab ticks draws the same noise as one long step.
+    s1, s2 = BipedSim(P, K, noise=noise, seed=3), BipedSim(P, K, noise=noise, seed=3)
+    s1.step(31 * 20)
+    for _ in range(20):
+        s2.step(31)
+    assert s1.state() == s2.state()
+
+
+def test_overlapping_pushes_add_up_as_on_the_linear_engine(designs):
+    K = designs["coupled"]
+    twice = run(K, P, duration=1.0, pushes=[Push(0.2, 0.1, 10.0), Push(0.2, 0.1, 10.0)])
+    once = run(K, P, duration=1.0, pushes=[Push(0.2, 0.1, 20.0)])
+    np.testing.assert_array_equal(twice.theta, once.theta)
+    staggered = run(K, P, duration=1.0, pushes=[Push(0.2, 0.1, 10.0), Push(0.25, 0.1, 10.0)])
+    peak = {name: np.abs(r.theta).max() for name, r in (("once", once), ("staggered", staggered))}
+    lone = np.abs(run(K, P, duration=1.0, pushes=[Push(0.2, 0.1, 10.0)]).theta).max()
+    assert lone < peak["staggered"] < peak["once"], f"the second push adds to the first: {peak}, lone {lone}"
+
+
+def test_run_keeps_the_torque_limit_of_its_parameters():
+    r = run(
+        np.zeros((2, 4)), BipedParams(torque_limit=0.2), offsets=(0.0, -0.5), duration=0.05, auto_reset=False
+    )
+    assert r.tau[-1] == pytest.approx((0.0, -0.2)), "the -0.5 N m offset is clamped to the 0.2 N m limit"
+
+
+def test_a_case_name_is_designed_by_the_caller():
+    with pytest.raises(FootlabError, match=r"design case 'coupled' first \(footlab.design\(...\).K\)"):
+        BipedSim(P, "coupled")
+    with pytest.raises(FootlabError, match="BipedSim needs a gain K"):
+        BipedSim(P)
+
+
+# -- MuJoCo's warnings: footlab's log, rate-limited, no MUJOCO_LOG.TXT ---------------------------
+
+
+def test_a_diverging_gain_writes_no_mujoco_log_file_and_logs_a_bounded_number_of_records(
+    tmp_path, monkeypatch, caplog, capfd
+):
+    monkeypatch.chdir(tmp_path)
+    mujoco_log.SINK.reset()
+    caplog.set_level(logging.WARNING, logger="footlab.mujoco")
+    sim = BipedSim(P, -np.full((2, 4), 1e12), reset_delay=0.5)  # blows up, resets, blows up, ...
+    sim.step(4000)
+    falls = [e for e in sim.events if e["kind"] == "fall"]
+    assert len(falls) >= 5, f"the gain must fall again and again: {sim.events}"
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists(), "MuJoCo must not write its log file into the cwd"
+    records = [r for r in caplog.records if r.name == "footlab.mujoco"]
+    assert 1 <= len(records) <= 3, f"{len(records)} records for {len(falls)} blow-ups: not rate-limited"
+    assert "Nan, Inf or huge value" in records[0].getMessage()
+    assert "Nan, Inf" not in capfd.readouterr().err, "nor print it raw to stderr"
+
+
+def test_the_rate_limit_counts_repeats_and_tells_them_later():
+    clock = [0.0]
+    logger = logging.getLogger("footlab.test_rate_limit")
+    records: list[str] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record):
+            records.append(record.getMessage())
+
+    logger.addHandler(Keep())
+    logger.propagate = False
+    sink = mujoco_log.RateLimitedLog(logger, interval=60.0, clock=lambda: clock[0])
+    for i in range(1000):  # one kind: the numbers differ, the text does not
+        clock[0] = i * 0.05
+        sink(f"Nan, Inf or huge value in QACC at DOF {i % 3}. Time = {i * 0.05:.4f}.")
+    sink("another warning")
+    assert records == [
+        "MuJoCo: Nan, Inf or huge value in QACC at DOF 0. Time = 0.0000.",
+        "MuJoCo: another warning",
+    ]
+    clock[0] = 61.0
+    sink("Nan, Inf or huge value in QACC at DOF 1. Time = 61.0000.")
+    assert records[-1].endswith("(and 999 like it in the 61 s before)"), records[-1]
+    sink("Nan, Inf or huge value in QACC at DOF 2. Time = 61.5.")
+    sink.flush()
+    assert records[-1].endswith("(repeated 1 more times)") and len(records) == 4
+    logger.propagate = True
+
+
+def test_a_broken_log_does_not_break_the_simulation():
+    class Broken(logging.Logger):
+        def warning(self, *a, **k):
+            raise RuntimeError("disk full")
+
+    mujoco_log.RateLimitedLog(Broken("x"))("Nan, Inf or huge value")  # must not raise

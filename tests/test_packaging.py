@@ -55,7 +55,7 @@ def test_every_module_the_code_imports_is_a_runtime_dependency():
     declared = {re.split(r"[<>=!~\[ ;]", d, maxsplit=1)[0].lower().replace("_", "-") for d in deps}
     owners = packages_distributions()
     missing = set()
-    for path in [*(ROOT / "sim").glob("*.py"), *(ROOT / "server").glob("*.py")]:
+    for path in [p for d in ("sim", "server", "reproduce") for p in (ROOT / d).glob("*.py")]:
         for node in ast.walk(ast.parse(path.read_text())):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
             if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -87,7 +87,8 @@ def test_the_wheel_installs_one_top_level_package_footlab(tmp_path):
     tops = {name.split("/")[0] for name in zipfile.ZipFile(wheel).namelist()}
     assert {t for t in tops if not t.endswith(".dist-info")} == {"footlab"}, sorted(tops)
     names = zipfile.ZipFile(wheel).namelist()
-    for sub in ("footlab/sim/design.py", "footlab/server/app.py", "footlab/static/index.html"):
+    wanted = ("sim/design.py", "server/app.py", "static/index.html", "reproduce/report.py")
+    for sub in (f"footlab/{w}" for w in wanted):
         assert sub in names, f"{sub} missing from the wheel"
     # and it imports as footlab from anywhere, with no top-level sim/server/static
     target = tmp_path / "site"

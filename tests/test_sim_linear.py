@@ -1,4 +1,7 @@
-"""The linear simulator: Section III's four behaviours, against closed-form steady states."""
+"""The linear simulator: Section III's four behaviours, against closed-form steady states;
+pushes against a plain step-by-step loop."""
+
+import json
 
 import numpy as np
 import pytest
@@ -6,9 +9,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from footlab.sim import BalanceParams, FootlabError, design
-from footlab.sim.disturbances import Push
-from footlab.sim.linear_sim import simulate
+from footlab.sim.disturbances import MAX_PUSHES, Push
+from footlab.sim.linear_sim import _CHUNK, simulate
 from footlab.sim.metrics import summarise
+from footlab.sim.model import plant
 
 P = BalanceParams()
 F = P.foot_load(2)  # N per foot
@@ -132,5 +136,105 @@ def test_n_feet_and_bad_input():
         simulate(design().K, duration=float("nan"))
     with pytest.raises(FootlabError, match="exceeds the limit of 200000"):
         simulate(design().K, duration=1e4)
-    with pytest.raises(FootlabError, match="push duration must be finite and > 0 s"):
-        Push(1.0, 0.0, 5.0)
+
+
+# -- pushes: a piecewise-constant input, against a plain step-by-step loop ---------------------
+
+
+def plain_loop(K, params, d, x0, steps, pushes):
+    """x_{k+1} = (A - B K) x_k + B d + e_θ̇ (ts l / I) F_k, one step at a time, with F_k the
+    sum of the forces of the pushes acting on step k (round(t/ts) <= k < round((t+T)/ts),
+    at least one step), added push by push."""
+    A, B = plant(params, K.shape[0])
+    force = np.zeros(steps)
+    for p in pushes:
+        on = round(p.t / params.ts)
+        off = max(round((p.t + p.duration) / params.ts), on + 1)
+        force[on:off] += p.force
+    row = np.zeros(K.shape[1])
+    row[1] = params.ts * params.length / params.inertia
+    M, c = A - B @ K, B @ d
+    X = np.empty((steps + 1, K.shape[1]))
+    X[0] = x0
+    for k in range(steps):
+        X[k + 1] = M @ X[k] + c + row * force[k]
+    return X
+
+
+def test_pushes_that_overlap_and_cross_the_block_match_a_plain_loop():
+    assert _CHUNK == 4096
+    K = design("coupled").K
+    pushes = [
+        Push(0.0, 0.05, 15.0),  # at the very start
+        Push(0.02, 0.3, -8.0),  # overlaps the first
+        Push(0.1, 0.05, 4.0),  # inside the second: three at once
+        Push(4.08, 0.04, 25.0),  # across the first block boundary (step 4096)
+        Push(4.096, 0.0005, -30.0),  # shorter than a step, starting on the boundary: one step
+        Push(8.19, 0.01, 12.0),  # across the second (step 8192)
+        Push(8.5, 5.0, 3.0),  # runs past the end
+        Push(50.0, 1.0, 100.0),  # after the end: nothing
+    ]
+    x0 = [0.004, -0.01, 0.2, -0.1]
+    r = simulate(K, P, x0=x0, duration=8.7, pushes=pushes)
+    X = plain_loop(K, P, np.array([0.0, D_R]), x0, len(r.t) - 1, pushes)
+    scale = np.abs(X).max(axis=0)
+    np.testing.assert_allclose(r.theta, X[:, 0], rtol=0, atol=1e-11 * scale[0])
+    np.testing.assert_allclose(r.theta_dot, X[:, 1], rtol=0, atol=1e-11 * scale[1])
+    np.testing.assert_allclose(r.integrators, X[:, 2:], rtol=0, atol=1e-11 * scale[2:].max())
+    assert np.abs(X[4096:4140, 1] - X[4095, 1]).max() > 1e-4, "the push across the boundary must be felt"
+
+
+def test_the_issues_25000_pushes_match_a_plain_loop():
+    # Issue 14's request: 200 s with a 1 N push every 2 ms for 1 ms (quadratic before: 72 s).
+    K = design("coupled").K
+    pushes = [Push(i * 0.002, 0.001, 1.0) for i in range(25_000)]
+    r = simulate(K, P, duration=200.0, pushes=pushes)
+    X = plain_loop(K, P, np.array([0.0, D_R]), np.zeros(4), len(r.t) - 1, pushes)
+    np.testing.assert_allclose(r.theta, X[:, 0], rtol=0, atol=1e-11 * np.abs(X[:, 0]).max())
+    np.testing.assert_allclose(r.integrators, X[:, 2:], rtol=0, atol=1e-11 * np.abs(X[:, 2:]).max())
+
+
+def test_the_number_of_pushes_is_capped_with_a_message_naming_the_cap():
+    pushes = [Push(0.0, 0.001, 1.0)] * (MAX_PUSHES + 1)
+    with pytest.raises(
+        FootlabError, match=rf"{MAX_PUSHES + 1} pushes exceed the limit of MAX_PUSHES = {MAX_PUSHES}"
+    ):
+        simulate(design().K, duration=1.0, pushes=pushes)
+    with pytest.raises(FootlabError, match="each push must be a footlab.sim.disturbances.Push; got dict"):
+        simulate(design().K, duration=1.0, pushes=[{"t": 0, "duration": 1, "force": 1}])
+
+
+def test_too_many_pushes_over_rest_is_a_422_naming_the_cap():
+    import warnings
+
+    from footlab.server.app import create_app
+    from footlab.server.lab import LabConfig
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Using `httpx` with `starlette.testclient`")
+        from fastapi.testclient import TestClient
+
+    body = {
+        "case": "coupled",
+        "duration": 1,
+        "pushes": [{"t": 0, "duration": 0.001, "force": 1}] * (MAX_PUSHES + 1),
+    }
+    with TestClient(create_app(lab=LabConfig(enabled=False))) as client:
+        raw = json.dumps(body, separators=(",", ":"))  # ~0.9 MB: within the 1 MiB body limit
+        r = client.post("/api/simulate", content=raw, headers={"content-type": "application/json"})
+    assert r.status_code == 422 and f"MAX_PUSHES = {MAX_PUSHES}" in r.json()["detail"], r.text[:300]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"t": -1.0, "duration": 1.0, "force": 1.0}, "push t must be finite and >= 0 s; got -1.0"),
+        ({"t": 0.0, "duration": 0.0, "force": 1.0}, "push duration must be finite and > 0 s; got 0.0"),
+        ({"t": 0.0, "duration": 1.0, "force": float("nan")}, "push force must be finite; got nan"),
+        ({"t": "soon", "duration": 1.0, "force": 1.0}, "push t must be a number; got 'soon'"),
+    ],
+)
+def test_bad_pushes_name_the_problem(kwargs, message):
+    with pytest.raises(FootlabError) as err:
+        Push(**kwargs)
+    assert str(err.value) == message

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import scipy.linalg as sla
 
 from footlab.sim import BalanceParams, FootlabError
 from footlab.sim.lqr import dlqr
@@ -55,18 +56,29 @@ def test_input_matrix_is_ts_over_inertia_and_integrates_applied_torque():
 
 
 @pytest.mark.parametrize(
-    "row2, P_expected",
-    [(lambda p: p.ts / p.length, 13.73), (lambda p: p.ts / p.ml, 306.6), (lambda p: p.ts, 9.04)],
+    "row2",
+    [lambda p: p.ts / p.length, lambda p: p.ts / p.ml, lambda p: p.ts],
     ids=["printed ts/l, l = I/(ml)", "ts/(ml)", "ts (l = 1 m)"],
 )
-def test_other_readings_of_eq4_do_not_give_eq9(row2, P_expected):
-    # Eq. 4 as printed has (1/l)·ts; no reading of it but ts/I reproduces P = 468.
+def test_other_readings_of_eq4_do_not_give_eq9(row2):
+    # Eq. 4 as printed has (1/l)·ts; no reading of it but ts/I reproduces P = 468. Each
+    # reading's gain by footlab's solver and by scipy's (QZ), which share no code.
     p = BalanceParams()
     A, B = plant(p)
     B[1] = row2(p)
     K, _ = dlqr(A, B, np.eye(4), np.eye(2))
-    assert K[0, 0] == pytest.approx(P_expected, rel=1e-3)
-    assert round(K[0, 0]) != 468
+    X = sla.solve_discrete_are(A, B, np.eye(4), np.eye(2))
+    K_scipy = np.linalg.solve(np.eye(2) + B.T @ X @ B, B.T @ X @ A)
+    np.testing.assert_allclose(K[:, :2], K_scipy[:, :2], rtol=1e-6)
+    assert round(K_scipy[0, 0]) != 468, f"P = {K_scipy[0, 0]:.2f} under this reading"
+
+
+def test_ts_over_inertia_gives_eq9_by_scipy_too():
+    p = BalanceParams()
+    A, B = plant(p)
+    X = sla.solve_discrete_are(A, B, np.eye(4), np.eye(2))
+    K = np.linalg.solve(np.eye(2) + B.T @ X @ B, B.T @ X @ A)
+    assert np.all(np.abs(K[:, :2] - [[468, 185], [468, 185]]) <= 0.5), "Eq. 9's P and D to their digits"
 
 
 def test_integrator_plant_mixes():
