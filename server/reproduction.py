@@ -165,7 +165,9 @@ def state(out: Path, start_if_missing: bool = True) -> State:
     if (out / RESULTS).is_file():  # made meanwhile
         return State("ready", f"the report is in {out}")
     if not running(out):
-        return State("missing", f"the report has not been made yet; visit /reproduction/ to make it, or {how}")
+        return State(
+            "missing", f"the report has not been made yet; visit /reproduction/ to make it, or {how}"
+        )
     status = _read_json(out / STATUS) or {}
     started = status.get("started", (_read_json(out / LOCK) or {}).get("started"))
     elapsed = time.time() - float(started) if isinstance(started, (int, float)) else None
@@ -204,7 +206,10 @@ router = APIRouter()
     summary="The paper checked claim by claim (results.json)",
     responses={
         202: {"model": ReportRunning, "description": "the report is being made; ask again after Retry-After"},
-        503: {"model": ErrorOut, "description": "the report cannot be made here (or the last attempt failed)"},
+        503: {
+            "model": ErrorOut,
+            "description": "the report cannot be made here (or the last attempt failed)",
+        },
     },
 )
 def api_reproduce():
@@ -260,7 +265,9 @@ def reproduction(name: str):
     st = state(out, start_if_missing=name == "report.html")
     if st.kind == "ready":
         try:
-            return Response((out / name).read_bytes(), media_type=_MEDIA.get(Path(name).suffix, "application/json"))
+            return Response(
+                (out / name).read_bytes(), media_type=_MEDIA.get(Path(name).suffix, "application/json")
+            )
         except OSError:
             return JSONResponse({"detail": "Not Found"}, 404)
     if name != "report.html":

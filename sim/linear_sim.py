@@ -113,7 +113,9 @@ def simulate(
             y = _scan(c + force[a : a + L, None] * push_row, P)
             free = (P[1 : L + 1].reshape(-1, n) @ X[a]).reshape(L, n)  # M^j x_a, j = 1..L
             X[a + 1 : a + L + 1] = free + y
-        tau = -X @ K.T + d
+        # einsum, not @: OpenBLAS threads a [T, n] x [n, feet] product, and on a busy machine
+        # that is tens of times slower than one plain loop.
+        tau = d - np.einsum("ti,fi->tf", X, K)
     load = np.full(feet, params.foot_load(feet))
     cop = cop_from_torque(tau, load)
     run = Run(

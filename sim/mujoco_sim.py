@@ -169,6 +169,7 @@ class BipedSim:
         self.scenario: Scenario | None = None
         self._ramp: tuple | None = None
         self._push_until = -1
+        self._scheduled_force = 0.0  # N, the last force of a run's push schedule applied
         self._steps = 0
         self._buf = np.zeros((CHUNK, self._ns + 3))
         self._last = None
@@ -254,13 +255,16 @@ class BipedSim:
 
     def _apply_push(self, force: float, lateral: float = 0.0) -> None:
         """Apply a horizontal force (N) at height l above the ankle axis from now on."""
-        d = self.data
-        body = self._body
-        R = d.xmat[body].reshape(3, 3)
-        point = d.xpos[body] + R @ np.array([0.0, 0.0, self.params.balance.length])
-        F = np.array([float(force), float(lateral), 0.0])
-        d.xfrc_applied[body, :3] = F
-        d.xfrc_applied[body, 3:] = np.cross(point - d.xipos[body], F)  # xfrc acts at the CoM
+        d, body, l = self.data, self._body, self.params.balance.length
+        # The point: the body origin plus l along the body's z axis (column 2 of its rotation).
+        # xfrc_applied acts at the CoM, so it carries the moment (point - CoM) x F. Python
+        # floats: a run's schedule calls this wherever the summed push force changes.
+        R = d.xmat[body].tolist()
+        x, y, z = d.xpos[body].tolist()
+        cx, cy, cz = d.xipos[body].tolist()
+        rx, ry, rz = x + R[2] * l - cx, y + R[5] * l - cy, z + R[8] * l - cz
+        fx, fy = float(force), float(lateral)
+        d.xfrc_applied[body] = (fx, fy, 0.0, -rz * fy, rz * fx, rx * fy - ry * fx)
 
     def set_scenario(self, scenario: Scenario | None) -> None:
         """Switch the support change now (None: back to two flat feet on the floor)."""
@@ -321,9 +325,10 @@ class BipedSim:
             self._advance(self._buf[:k])
             n -= k
 
-    def _advance(self, rec: np.ndarray) -> None:
+    def _advance(self, rec: np.ndarray, force: list[float] | None = None) -> None:
         """Run len(rec) control steps, writing each step's sensordata, integrators and a
-        fallen flag into ``rec``; then derive contact events from it."""
+        fallen flag into ``rec``; then derive contact events from it. ``force``: the push
+        force (N) on each of these steps, applied where it changes (``run``'s schedule)."""
         mj, m, d = self._mj, self.model, self.data
         step1, step2 = mj.mj_step1, mj.mj_step2
         sd, ctrl = d.sensordata, d.ctrl
@@ -348,10 +353,14 @@ class BipedSim:
         atan2 = math.atan2
         extra: list[tuple[float, float, float]] = []  # (aL, aR, fallen) per step, into rec below
         keep = extra.append
+        f_now = self._scheduled_force
         for i in range(n):
             s = base + i
             if s == push_until:
                 self._clear_push()
+            if force is not None and force[i] != f_now:
+                f_now = force[i]
+                self._apply_push(f_now)
             if ramping:
                 ramping = self._ramp_support(s)
             step1(m, d)
@@ -406,6 +415,7 @@ class BipedSim:
                     fallen_at = -1
                     push_until = -1
         rec[:, ns:] = extra
+        self._scheduled_force = f_now
         self._a = [aL, aR]
         self._fallen_at = fallen_at
         self._steps = base + n
@@ -630,23 +640,19 @@ def run(
             sim._a = [float(x0[2]), float(x0[3])]
     ts = sim.ts
     T = steps + 1
-    # The summed push force per step, as the linear engine applies it; set where it changes.
-    force = push_forces(pushes, ts, T)
-    changes = np.flatnonzero(np.diff(force, prepend=0.0))
-    actions: dict[int, list] = {int(k): [("force", float(force[k]))] for k in changes}
+    # The summed push force per step, as the linear engine applies it (set where it changes).
+    force = push_forces(pushes, ts, T).tolist()
+    actions: dict[int, list[Scenario]] = {}
     for sc in scenarios:
-        actions.setdefault(int(round(sc.t / ts)), []).append(("scenario", sc))
+        actions.setdefault(int(round(sc.t / ts)), []).append(sc)
     cuts = sorted({0, T, *(k for k in actions if 0 <= k < T)})
     rec = np.empty((T, sim._ns + 3))
     for s0, s1 in zip(cuts[:-1], cuts[1:], strict=True):
-        for kind, obj in actions.get(s0, []):
-            if kind == "force":
-                sim._apply_push(obj)
-            else:
-                sim.set_scenario(replace(obj))
+        for sc in actions.get(s0, []):
+            sim.set_scenario(replace(sc))
         for c0 in range(s0, s1, CHUNK):
             c1 = min(s1, c0 + CHUNK)
-            sim._advance(rec[c0:c1])
+            sim._advance(rec[c0:c1], force[c0:c1])
     dec = sim.decode(rec)
     cont = {
         f"contact_{name}": [CONTACT_STATES[int(v)] for v in dec["state"][:, j]] for j, name in enumerate(FEET)
