@@ -131,7 +131,8 @@ def start(out: Path, cmd: list[str] | None = None) -> bool:
                 pass_fds=(fd,), env=env, cwd=out,
             )  # fmt: skip
         try:
-            os.setpriority(os.PRIO_PROCESS, proc.pid, 10)  # requests first, the report second
+            # requests first, the report second: 10 nicer than this server
+            os.setpriority(os.PRIO_PROCESS, proc.pid, min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10))
         except OSError:
             pass
         threading.Thread(target=_reap, args=(proc, out), name="footlab-reproduce", daemon=True).start()
