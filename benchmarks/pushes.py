@@ -4,9 +4,9 @@
 
 Pushes are issue 14's: a 1 N push every 2 ms for 1 ms. Prints, from one run, the median
 time per simulation with 0, 2,000, 6,000 and 25,000 pushes and the ratio to the run with
-none (the cost should grow with the pushes no faster than linearly: it was quadratic, 72 s
-for the 25,000-push request), and, as a baseline for the linear engine, a plain
-step-by-step numpy loop of the same run.
+none (the cost should grow no faster than linearly with the pushes; it grew with their
+square, issue 14), and, as a baseline for the linear engine, a plain step-by-step numpy
+loop of the same run.
 """
 
 from __future__ import annotations

@@ -6,9 +6,8 @@ Starts a server (uvicorn, the app without the lab) on a free loopback port with 
 report directory; measures GET /healthz, /api/cases and /reproduction/ from ``--clients``
 concurrent clients for ``--idle`` s (the baseline), then while the first GET /api/reproduce
 has the report made (``footlab reproduce`` in a child process), until it answers 200.
-Prints p50 / p99 / max per route and phase, and the ratio of the p99s. Before the report
-was made in the background, /healthz took 15.6-16.1 s during it (issue 14); the goal is
-< 100 ms for every route.
+Prints p50 / p99 / max per route and phase, and the ratio of the p99s. Goal (issue 14):
+every route under 100 ms while the report is made.
 """
 
 from __future__ import annotations

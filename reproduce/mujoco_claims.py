@@ -44,7 +44,7 @@ def claim_mediolateral() -> Claim:
     sim.step(500)
     s0 = sim.sensors()
     M = 10.0  # N m about the world x axis (a roll moment on the body)
-    b = sim._body
+    b = sim.body_id
     sim.data.xfrc_applied[b, 3] = M
     sim.step(1000)
     s1 = sim.sensors()
@@ -61,7 +61,7 @@ def claim_mediolateral() -> Claim:
     sim2.step(100)
     sim2.push(0.0, 0.1, lateral=60.0)
     sim2.step(3000)
-    R2 = sim2.data.xmat[sim2._body].reshape(3, 3)
+    R2 = sim2.data.xmat[sim2.body_id].reshape(3, 3)
     lifted = any(e["kind"] == "airborne" for e in sim2.events)
     fell2 = any(e["kind"] == "fall" for e in sim2.events)
     roll2 = abs(math.atan2(R2[2, 1], R2[2, 2]))

@@ -215,8 +215,8 @@ router = APIRouter()
 )
 def api_reproduce():
     """Every claim's verdict and numbers, the sweep and the robustness table: the report's
-    results.json. The first request starts making it in the background (about half a minute
-    on two cores) and is answered 202 at once, as is every request until it is ready."""
+    results.json. The first request starts making it in the background and is answered 202
+    at once, as is every request until it is ready."""
     out = report_dir()
     st = state(out)
     if st.kind == "ready":

@@ -114,7 +114,7 @@ def simulate(
             free = (P[1 : L + 1].reshape(-1, n) @ X[a]).reshape(L, n)  # M^j x_a, j = 1..L
             X[a + 1 : a + L + 1] = free + y
         # einsum, not @: OpenBLAS threads a [T, n] x [n, feet] product, and on a busy machine
-        # that is tens of times slower than one plain loop.
+        # its threads are far slower than one plain loop (README, "Benchmarks").
         tau = d - np.einsum("ti,fi->tf", X, K)
     load = np.full(feet, params.foot_load(feet))
     cop = cop_from_torque(tau, load)

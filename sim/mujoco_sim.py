@@ -155,7 +155,7 @@ class BipedSim:
             )
             for s in FEET
         }
-        self._body = int(m.body("body").id)
+        self.body_id = int(m.body("body").id)  # the pendulum body (what pushes act on)
         self._mocap = {s: int(m.body_mocapid[m.body(f"{s}_support").id]) for s in FEET}
         self._i_tau = [adr[f"{s}_ankle_torque"] for s in FEET]
         jnt = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{s}_ankle") for s in FEET]
@@ -255,7 +255,7 @@ class BipedSim:
 
     def _apply_push(self, force: float, lateral: float = 0.0) -> None:
         """Apply a horizontal force (N) at height l above the ankle axis from now on."""
-        d, body, l = self.data, self._body, self.params.balance.length
+        d, body, l = self.data, self.body_id, self.params.balance.length
         # The point: the body origin plus l along the body's z axis (column 2 of its rotation).
         # xfrc_applied acts at the CoM, so it carries the moment (point - CoM) x F. Python
         # floats: a run's schedule calls this wherever the summed push force changes.
@@ -549,7 +549,8 @@ class BipedSim:
             row = np.r_[self.data.sensordata, self._a, 0.0]
         else:
             row = self._last
-        # One row: decode()'s rules on Python floats (numpy on 1-row arrays costs ~10x more).
+        # One row: decode()'s quantities on Python floats (numpy on 1-row arrays costs more);
+        # the contact rule and the joint CoP are the same functions decode() calls.
         r = row.tolist()
         foot_length = self.params.foot_length
         feet, loads, cops = {}, [], []

@@ -156,9 +156,9 @@ def test_the_first_request_starts_it_and_is_answered_at_once_202_then_200(served
 
 
 def test_while_it_runs_every_other_route_answers_promptly(served):
-    # The stall this replaces: /healthz took 15.6-16.1 s while the first /api/reproduce
-    # computed on a request thread. Bounds here are generous (a shared 2-core machine);
-    # benchmarks/reproduce.py measures the latencies.
+    # The stall this replaces: /healthz waited for the whole computation while the first
+    # /api/reproduce ran it on a request thread. Bounds here are generous (a shared 2-core
+    # machine); benchmarks/reproduce.py measures the latencies.
     assert served["compute_s"] > 5, "the report must take long enough for the timing to mean something"
     for path, ts in served["timings"].items():
         assert len(ts) > 10, f"{path} was asked only {len(ts)} times during the computation"

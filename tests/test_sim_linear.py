@@ -185,7 +185,7 @@ def test_pushes_that_overlap_and_cross_the_block_match_a_plain_loop():
 
 
 def test_the_issues_25000_pushes_match_a_plain_loop():
-    # Issue 14's request: 200 s with a 1 N push every 2 ms for 1 ms (quadratic before: 72 s).
+    # Issue 14's request: 200 s with a 1 N push every 2 ms for 1 ms (its cost was quadratic).
     K = design("coupled").K
     pushes = [Push(i * 0.002, 0.001, 1.0) for i in range(25_000)]
     r = simulate(K, P, duration=200.0, pushes=pushes)
