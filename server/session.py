@@ -202,7 +202,7 @@ class LabSession:
         self.paused = False
         self.time_scale = 1.0
         self.created = time.monotonic()
-        self.sim = BipedSim(self.params, design(case, self.params.balance).K, self.offsets)
+        self.sim = BipedSim(self.params, design(case, self.params.balance).K, self.offsets, case=case)
         self.design = _view(design(case, self.params.balance))
         self.events: deque[dict] = deque(maxlen=200)  # the latest contact / fall / reset events
         self.ring = Ring(int(round(WINDOW / SAMPLE_DT)) + 1, len(SERIES) + 2)
@@ -231,7 +231,7 @@ class LabSession:
         except DesignError as e:
             self.design = DesignView(**{**self.design.__dict__, "warning": f"cannot design: {e}"})
             return self.design
-        self.sim.set_controller(d.K)
+        self.sim.set_controller(d.K, d.case)
         self.case = case
         self.design = _view(d)
         return self.design

@@ -106,7 +106,8 @@ def _gain(K) -> np.ndarray:
 class BipedSim:
     """A live MuJoCo biped under linear state feedback u = -K x + d. Never raises from ``step``.
 
-    ``controller`` is the gain K [2, 4] on [θ, θ̇, a_left, a_right] (required).
+    ``controller`` is the gain K [2, 4] on [θ, θ̇, a_left, a_right] (required); ``case``
+    names it for readouts (the case it was designed for; default "custom").
     """
 
     def __init__(
@@ -119,6 +120,7 @@ class BipedSim:
         seed: int = 0,
         auto_reset: bool = True,
         reset_delay: float = 0.5,
+        case: str = "custom",
     ) -> None:
         import mujoco
 
@@ -175,7 +177,7 @@ class BipedSim:
         self._last = None
         self._state_run = [[0, 0] for _ in FEET]  # per foot: candidate state, steps held
         self._stable = [0, 0]
-        self.set_controller(controller)
+        self.set_controller(controller, case)
         self.set_offsets(offsets)
         self._reset_state()
         self._com_home = float(self.data.sensordata[self._i_comz])
@@ -224,11 +226,13 @@ class BipedSim:
         self._stable = [0, 0]
 
     # -- live controls --------------------------------------------------------------------
-    def set_controller(self, controller) -> None:
-        """New gains: a 2 x 4 K (e.g. a ``Design``'s ``K``); the integrators carry over."""
+    def set_controller(self, controller, case: str = "custom") -> None:
+        """New gains: a 2 x 4 K (e.g. a ``Design``'s ``K``), named ``case``; the integrators
+        carry over."""
         if controller is None:
             raise FootlabError("BipedSim needs a gain K (2 x 4), e.g. footlab.design('coupled').K")
         self.K = K = _gain(controller)
+        self.case = str(case)
         self._k = [float(v) for v in K.ravel()]
 
     def set_offsets(self, offsets) -> None:
