@@ -148,10 +148,12 @@ def state(out: Path, start_if_missing: bool = True) -> State:
         return State("ready", f"the report is in {out}")
     how = f"run `footlab reproduce --out {out}`, or set FOOTLAB_REPORT_DIR to a writable directory"
     try:
-        failed = _read_json(out / FAILED)
-        recent = failed is not None and time.time() - float(failed.get("finished", 0)) < RETRY_FAILED
+        failed = _read_json(out / FAILED) or {}
+        finished = failed.get("finished")
+        recent = isinstance(finished, (int, float)) and time.time() - finished < RETRY_FAILED
         if recent and not running(out):
-            log = " / ".join(str(line) for line in failed.get("log", []))[-600:]
+            lines = failed.get("log")
+            log = " / ".join(map(str, lines if isinstance(lines, list) else []))[-600:]
             return State(
                 "failed",
                 f"footlab reproduce failed (exit code {failed.get('returncode')}); it is tried again "
