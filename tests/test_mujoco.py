@@ -4,27 +4,33 @@ Sarcos Primus."""
 
 from __future__ import annotations
 
+import logging
 import math
 
 import mujoco
 import numpy as np
 import pytest
 
+from footlab.sim import mujoco_log
 from footlab.sim.biped import BipedParams, body_inertial, build
 from footlab.sim.checks import FootlabError
 from footlab.sim.design import design
-from footlab.sim.linear_sim import Push, simulate
+from footlab.sim.disturbances import Noise, Push, Scenario
+from footlab.sim.linear_sim import simulate
 from footlab.sim.metrics import series, summarise
-from footlab.sim.mujoco_sim import BipedSim, Noise, Scenario, run
+from footlab.sim.mujoco_sim import BipedSim, run
 from footlab.sim.params import BalanceParams
 
 P = BipedParams()
 TABLE_I = BalanceParams()
 
 
+COUPLED = design("coupled", P.balance).K  # the gain every live-sim test below runs
+
+
 @pytest.fixture(scope="module")
 def designs():
-    return {case: design(case, P.balance) for case in ("coupled", "sum", "difference", "independent")}
+    return {case: design(case, P.balance).K for case in ("coupled", "sum", "difference", "independent")}
 
 
 def settled(model, seconds=0.3):
@@ -146,7 +152,7 @@ def test_contact_sensor_on_a_box_on_a_plane():
 
 
 def test_quiet_stance_sensing():
-    s = BipedSim(P, "coupled", offsets=(0.0, 0.0)).sensors()
+    s = BipedSim(P, COUPLED, offsets=(0.0, 0.0)).sensors()
     w = (P.body_mass / 2 + P.foot_mass) * P.balance.g
     for name, f in s.feet.items():
         assert f.contact == "flat" and f.contacts == 4, f"{name} foot must stand flat on its 4 corners"
@@ -247,7 +253,7 @@ def test_coupled_survives_a_2_newton_second_push(designs):
 def test_sideways_it_is_passively_stable_through_the_stance_width():
     """No ankle acts in the frontal plane (Sec. V): a sideways shove rolls the body onto
     one foot, and the 20 cm stance brings it back by gravity alone."""
-    sim = BipedSim(P, "coupled", offsets=(0.0, 0.0), auto_reset=False)
+    sim = BipedSim(P, COUPLED, offsets=(0.0, 0.0), auto_reset=False)
     sim.step(100)
     sim.push(0.0, 0.1, lateral=60.0)
     sim.step(600)
@@ -259,7 +265,7 @@ def test_sideways_it_is_passively_stable_through_the_stance_width():
 
 
 def test_a_big_push_is_a_fall_and_the_sim_resets_itself():
-    sim = BipedSim(P, "coupled", reset_delay=0.3)
+    sim = BipedSim(P, COUPLED, reset_delay=0.3)
     sim.step(100)
     sim.push(300.0, 0.2)
     sim.step(2500)
@@ -272,7 +278,7 @@ def test_a_big_push_is_a_fall_and_the_sim_resets_itself():
 
 
 def test_a_non_finite_state_is_a_fall_not_a_crash():
-    sim = BipedSim(P, "coupled", auto_reset=False)
+    sim = BipedSim(P, COUPLED, auto_reset=False)
     sim._a = [math.nan, 0.0]  # as if the integrators had blown up (without making MuJoCo log)
     sim.step(5)
     assert [e["kind"] for e in sim.events] == ["fall"] and sim.fall_reason == "non-finite state"
@@ -280,7 +286,7 @@ def test_a_non_finite_state_is_a_fall_not_a_crash():
 
 
 def test_support_scenarios_switch_mid_run():
-    sim = BipedSim(P, "coupled", offsets=(0.0, 0.0), reset_delay=0.2)
+    sim = BipedSim(P, COUPLED, offsets=(0.0, 0.0), reset_delay=0.2)
     sim.step(200)
     sim.set_scenario(Scenario("short_foot", foot="left", heel_cut=0.03))
     sim.step(500)
@@ -322,7 +328,7 @@ def test_run_is_a_metrics_run_with_contact_series(designs):
 
 
 def test_run_switches_scenarios_at_their_times():
-    r = run("coupled", TABLE_I, duration=1.0, scenarios=[Scenario("removed_support", foot="left", t=0.4)])
+    r = run(COUPLED, TABLE_I, duration=1.0, scenarios=[Scenario("removed_support", foot="left", t=0.4)])
     air = [e for e in r.events if e["kind"] == "airborne"]
     assert air and air[0]["foot"] == "left" and 0.4 <= air[0]["t"] < 0.5, (
         f"left foot airborne after 0.4 s: {r.events}"
@@ -332,10 +338,10 @@ def test_run_switches_scenarios_at_their_times():
 
 
 def test_gains_and_offsets_change_live():
-    sim = BipedSim(P, "sum")
+    sim = BipedSim(P, design("sum", P.balance).K)
     sim.step(3000)
     assert abs(sim.sensors().feet["left"].cop - sim.sensors().feet["right"].cop) > 2e-3
-    sim.set_controller(design("coupled", P.balance))
+    sim.set_controller(COUPLED)
     sim.set_offsets((0.0, -0.5))
     sim.step(8000)
     s = sim.sensors()
@@ -370,9 +376,129 @@ def test_bad_controller_scenario_and_run_arguments():
         BipedSim(P, np.zeros((2, 3)))
     with pytest.raises(FootlabError, match="unknown scenario 'flood'"):
         Scenario("flood")
-    with pytest.raises(FootlabError, match="scenario foot must be 'left' or 'right'; got 'middle'"):
+    with pytest.raises(FootlabError, match="unknown scenario foot 'middle'; choose one of 'left', 'right'"):
         Scenario("short_foot", foot="middle")
     with pytest.raises(FootlabError, match="offsets must have length 2"):
-        run("coupled", offsets=(1.0,), duration=0.01)
+        run(COUPLED, offsets=(1.0,), duration=0.01)
     with pytest.raises(FootlabError, match="short_foot leaves"):
-        BipedSim(P).set_scenario(Scenario("short_foot", heel_cut=0.06, toe_cut=0.04))
+        BipedSim(P, COUPLED).set_scenario(Scenario("short_foot", heel_cut=0.06, toe_cut=0.04))
+
+
+# -- the full state, noise, pushes that overlap, the torque limit of the parameters ------------
+
+
+def test_run_starts_from_a_full_four_state_x0(designs):
+    K = designs["coupled"]
+    x0 = [0.0, 0.0, 1.0, -1.0]  # integrators only: the first command is -K x0
+    r = run(K, P, x0=x0, duration=0.05, offsets=(0.0, 0.0), auto_reset=False)
+    np.testing.assert_allclose(r.tau[0], -K @ np.array(x0), rtol=1e-3, atol=1e-3)
+    assert r.integrators[0] == pytest.approx(x0[2:]), "the first command reads x0's integrators"
+    assert r.integrators[1] == pytest.approx(np.array(x0[2:]) + TABLE_I.ts * r.tau[0], rel=1e-9), (
+        "which then add the torque applied"
+    )
+    lean = run(K, P, x0=[0.01, 0.0, 0.0, 0.0], duration=0.01, auto_reset=False)
+    assert lean.theta[0] == pytest.approx(0.01, rel=1e-3)
+    with pytest.raises(
+        FootlabError, match=r"x0 must have length 2 \(\[θ0, θ̇0\] or 4 states\); got shape \(3,\)"
+    ):
+        run(K, P, x0=[0.0, 0.0, 1.0], duration=0.01)
+
+
+def test_noise_is_reproducible_from_its_seed_and_from_any_split_of_the_steps(designs):
+    K, noise = designs["coupled"], Noise(theta=2e-4, theta_dot=1e-3, torque=0.05)
+    a = run(K, P, duration=0.6, noise=noise, seed=7)
+    b = run(K, P, duration=0.6, noise=noise, seed=7)
+    c = run(K, P, duration=0.6, noise=noise, seed=8)
+    np.testing.assert_array_equal(a.tau, b.tau)
+    np.testing.assert_array_equal(a.integrators, b.integrators)
+    assert np.abs(a.tau - c.tau).max() > 1e-3, "another seed, other noise"
+    quiet = run(K, P, duration=0.6)
+    assert np.abs(a.tau - quiet.tau).max() > 1e-3, "the noise reaches the controller"
+    # A live sim stepped in lab ticks draws the same noise as one long step.
+    s1, s2 = BipedSim(P, K, noise=noise, seed=3), BipedSim(P, K, noise=noise, seed=3)
+    s1.step(31 * 20)
+    for _ in range(20):
+        s2.step(31)
+    assert s1.state() == s2.state()
+
+
+def test_overlapping_pushes_add_up_as_on_the_linear_engine(designs):
+    K = designs["coupled"]
+    twice = run(K, P, duration=1.0, pushes=[Push(0.2, 0.1, 10.0), Push(0.2, 0.1, 10.0)])
+    once = run(K, P, duration=1.0, pushes=[Push(0.2, 0.1, 20.0)])
+    np.testing.assert_array_equal(twice.theta, once.theta)
+    staggered = run(K, P, duration=1.0, pushes=[Push(0.2, 0.1, 10.0), Push(0.25, 0.1, 10.0)])
+    peak = {name: np.abs(r.theta).max() for name, r in (("once", once), ("staggered", staggered))}
+    lone = np.abs(run(K, P, duration=1.0, pushes=[Push(0.2, 0.1, 10.0)]).theta).max()
+    assert lone < peak["staggered"] < peak["once"], f"the second push adds to the first: {peak}, lone {lone}"
+
+
+def test_run_keeps_the_torque_limit_of_its_parameters():
+    r = run(
+        np.zeros((2, 4)), BipedParams(torque_limit=0.2), offsets=(0.0, -0.5), duration=0.05, auto_reset=False
+    )
+    assert r.tau[-1] == pytest.approx((0.0, -0.2)), "the -0.5 N m offset is clamped to the 0.2 N m limit"
+
+
+def test_a_case_name_is_designed_by_the_caller():
+    with pytest.raises(FootlabError, match=r"design case 'coupled' first \(footlab.design\(...\).K\)"):
+        BipedSim(P, "coupled")
+    with pytest.raises(FootlabError, match="BipedSim needs a gain K"):
+        BipedSim(P)
+
+
+# -- MuJoCo's warnings: footlab's log, rate-limited, no MUJOCO_LOG.TXT ---------------------------
+
+
+def test_a_diverging_gain_writes_no_mujoco_log_file_and_logs_a_bounded_number_of_records(
+    tmp_path, monkeypatch, caplog, capfd
+):
+    monkeypatch.chdir(tmp_path)
+    mujoco_log.SINK.reset()
+    caplog.set_level(logging.WARNING, logger="footlab.mujoco")
+    sim = BipedSim(P, -np.full((2, 4), 1e12), reset_delay=0.5)  # blows up, resets, blows up, ...
+    sim.step(4000)
+    falls = [e for e in sim.events if e["kind"] == "fall"]
+    assert len(falls) >= 5, f"the gain must fall again and again: {sim.events}"
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists(), "MuJoCo must not write its log file into the cwd"
+    records = [r for r in caplog.records if r.name == "footlab.mujoco"]
+    assert 1 <= len(records) <= 3, f"{len(records)} records for {len(falls)} blow-ups: not rate-limited"
+    assert "Nan, Inf or huge value" in records[0].getMessage()
+    assert "Nan, Inf" not in capfd.readouterr().err, "nor print it raw to stderr"
+
+
+def test_the_rate_limit_counts_repeats_and_tells_them_later():
+    clock = [0.0]
+    logger = logging.getLogger("footlab.test_rate_limit")
+    records: list[str] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record):
+            records.append(record.getMessage())
+
+    logger.addHandler(Keep())
+    logger.propagate = False
+    sink = mujoco_log.RateLimitedLog(logger, interval=60.0, clock=lambda: clock[0])
+    for i in range(1000):  # one kind: the numbers differ, the text does not
+        clock[0] = i * 0.05
+        sink(f"Nan, Inf or huge value in QACC at DOF {i % 3}. Time = {i * 0.05:.4f}.")
+    sink("another warning")
+    assert records == [
+        "MuJoCo: Nan, Inf or huge value in QACC at DOF 0. Time = 0.0000.",
+        "MuJoCo: another warning",
+    ]
+    clock[0] = 61.0
+    sink("Nan, Inf or huge value in QACC at DOF 1. Time = 61.0000.")
+    assert records[-1].endswith("(and 999 like it in the 61 s before)"), records[-1]
+    sink("Nan, Inf or huge value in QACC at DOF 2. Time = 61.5.")
+    sink.flush()
+    assert records[-1].endswith("(repeated 1 more times)") and len(records) == 4
+    logger.propagate = True
+
+
+def test_a_broken_log_does_not_break_the_simulation():
+    class Broken(logging.Logger):
+        def warning(self, *a, **k):
+            raise RuntimeError("disk full")
+
+    mujoco_log.RateLimitedLog(Broken("x"))("Nan, Inf or huge value")  # must not raise
