@@ -42,6 +42,7 @@ from footlab.sim.checks import FootlabError
 log = logging.getLogger("footlab.lab")
 
 TOKEN_HEADER = "X-Footlab-Token"
+TRIM_EVERY = 2.0  # s between checks for closed sessions whose memory can be given back
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,17 @@ class LabNode:
         self.http.daemon_threads = True
         self._thread = threading.Thread(target=self.http.serve_forever, name="lab-control", daemon=True)
         self._thread.start()
+        threading.Thread(target=self._trim, name="lab-trim", daemon=True).start()
+
+    def _trim(self) -> None:
+        """After sessions close, give their freed memory back to the system (glibc keeps
+        freed heap memory for reuse, so RSS grew with every session opened and closed)."""
+        seen = self.lab.registry.closed
+        while True:
+            time.sleep(TRIM_EVERY)
+            if self.lab.registry.closed != seen:
+                seen = self.lab.registry.closed
+                release_memory()
 
     @property
     def control_url(self) -> str:
@@ -167,6 +179,26 @@ def thread_cpu(thread: threading.Thread | None) -> float:
         return 0.0
 
 
+def release_memory() -> None:
+    """glibc's malloc_trim: return free heap pages to the system (no-op elsewhere)."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+def big_blocks_by_mmap() -> None:
+    """glibc serves blocks of 128 KiB and more by mmap, which returns them to the system when
+    freed; by default it raises that threshold after the first such free and serves a
+    session's buffers (MuJoCo's model and data, the step buffers, the plot rings: MiBs) from
+    the heap, where they fragment it. Fixed here, RSS stays flat over sessions opened and
+    closed (benchmarks/soak.py)."""
+    try:
+        ctypes.CDLL("libc.so.6").mallopt(-3, 128 * 1024)  # M_MMAP_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
 class Load:
     """This process's CPU use (cores) over the last ~2 s, sampled by a thread once a second."""
 
@@ -207,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--parent", type=int, default=0, help="pid of the supervisor")
     args = ap.parse_args(argv)
     _die_with_parent()
+    big_blocks_by_mmap()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: footlab lab worker: %(message)s")
     config = WorkerConfig(**json.loads(args.config))
     from footlab.sim.design import prepare

@@ -230,6 +230,7 @@ class SessionRegistry:
         self._tokens: dict[str, float] = {}  # reservation -> monotonic expiry
         self._scheduler: Scheduler | None = None
         self.costs = Costs()
+        self.closed = 0  # sessions closed so far
 
     def full_message(self) -> str:
         return full_message(self.cap)
@@ -337,6 +338,7 @@ class SessionRegistry:
             return False
         if entry[1] is not None and sch is not None:
             sch.remove(entry[1])
+        self.closed += 1
         return True
 
     def close_all(self) -> None:

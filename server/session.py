@@ -31,8 +31,8 @@ import numpy as np
 
 from footlab.sim.biped import FEET, BipedParams
 from footlab.sim.checks import DesignError, FootlabError, check_matrix
-from footlab.sim.design import Design, design, from_gains, weight_shapes
 from footlab.sim.contact import CONTACT_STATES
+from footlab.sim.design import Design, design, from_gains, weight_shapes
 from footlab.sim.disturbances import DEFAULT_OFFSETS, SCENARIOS, Scenario
 from footlab.sim.linear_sim import simulate
 from footlab.sim.mujoco_sim import BipedSim

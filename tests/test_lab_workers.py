@@ -9,11 +9,8 @@ import os
 import signal
 import time
 
-import httpx
-import pytest
-import websockets
 from live_server import live_server
-from test_lab_proxy import PROTO, camera_hello, closed, sessions, viser_client, wait_for
+from test_lab_proxy import closed, sessions, viser_client, wait_for
 
 from footlab.server.app import create_app
 from footlab.server.labcluster import LabConfig
