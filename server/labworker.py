@@ -42,7 +42,7 @@ from footlab.sim.checks import FootlabError
 log = logging.getLogger("footlab.lab")
 
 TOKEN_HEADER = "X-Footlab-Token"
-TRIM_EVERY = 2.0  # s between checks for closed sessions whose memory can be given back
+TRIM_EVERY = 1.0  # s between checks for closed sessions whose memory can be given back
 
 
 @dataclass(frozen=True)
@@ -86,6 +86,7 @@ class LabNode:
             time.sleep(TRIM_EVERY)
             if self.lab.registry.closed != seen:
                 seen = self.lab.registry.closed
+                gc.collect()  # a closed session's cycles (its view's callbacks) go now, not at some later pass
                 release_memory()
 
     @property
