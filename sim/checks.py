@@ -45,14 +45,15 @@ def check_matrix(
         i, j = bad[0]
         raise FootlabError(f"{name} must be finite; {name}[{i}][{j}] = {m[i, j]}")
     if symmetric or psd or pd:
-        asym = np.abs(m - m.T)
+        with np.errstate(over="ignore"):  # entries near 1e308 of opposite signs: inf, not symmetric
+            asym = np.abs(m - m.T)
         tol = 1e-10 * max(1.0, float(np.max(np.abs(m))))
         if np.max(asym, initial=0.0) > tol:
             i, j = np.unravel_index(np.argmax(asym), asym.shape)
             raise FootlabError(
                 f"{name} must be symmetric; {name}[{i}][{j}] = {m[i, j]:g} but {name}[{j}][{i}] = {m[j, i]:g}"
             )
-        m = (m + m.T) / 2
+        m = m + (m.T - m) / 2  # the mean of m and m', without overflow near 1e308
     if psd or pd:
         lo = float(np.linalg.eigvalsh(m)[0])
         scale = max(1.0, float(np.max(np.abs(m))))
@@ -103,3 +104,131 @@ def check_positive(name: str, value: float, unit: str = "") -> float:
 
 def _ctx(context: str) -> str:
     return f" {context}" if context else ""
+
+
+# --- stacks: the checks above on N items at once, with the same message per item ------------
+# Each returns the checked stack and one message (or None) per item: what the scalar check
+# would have raised for that item alone. The numpy work is done on the whole stack; Python
+# runs only to word the messages of the items that fail.
+
+
+def check_matrix_stack(
+    name: str, m: np.ndarray, *, symmetric: bool = False, psd: bool = False, pd: bool = False
+) -> tuple[np.ndarray, list[str | None]]:
+    """``check_matrix`` of each item of a float stack ``m`` [N, r, c] (one shape for all, so
+    the caller checks it). Items that fail come back unchanged; the others symmetrised if asked."""
+    N, r, c = m.shape
+    errors: list[str | None] = [None] * N
+    flat = m.reshape(N, r * c)
+    finite = np.isfinite(flat)
+    bad = ~finite.all(axis=1)
+    for k in np.flatnonzero(bad):
+        i, j = divmod(int(np.argmin(finite[k])), c)  # the first non-finite entry, as argwhere
+        errors[k] = f"{name} must be finite; {name}[{i}][{j}] = {m[k, i, j]}"
+    if not (symmetric or psd or pd) or N == 0:
+        return m, errors
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite items, already refused
+        mt = np.swapaxes(m, 1, 2)
+        asym = np.abs(m - mt).reshape(N, r * c)
+        tol = 1e-10 * np.maximum(1.0, np.abs(flat).max(axis=1))
+        skew = (asym.max(axis=1) > tol) & ~bad
+    for k in np.flatnonzero(skew):
+        i, j = divmod(int(np.argmax(asym[k])), c)
+        errors[k] = (
+            f"{name} must be symmetric; {name}[{i}][{j}] = {m[k, i, j]:g} but {name}[{j}][{i}] = {m[k, j, i]:g}"
+        )
+    ok = ~(bad | skew)
+    sym = m.copy()
+    sym[ok] = m[ok] + (mt[ok] - m[ok]) / 2  # as check_matrix
+    if psd or pd:
+        lo = np.zeros(N)
+        lo[ok] = np.linalg.eigvalsh(sym[ok])[:, 0]  # LAPACK per item: the scalar check's bits
+        scale = np.maximum(1.0, np.abs(sym.reshape(N, r * c)).max(axis=1, initial=0.0))
+        fails = ok & ((lo <= 1e-14 * scale) if pd else (lo < -1e-12 * scale))
+        what = "positive definite" if pd else "positive semidefinite"
+        for k in np.flatnonzero(fails):
+            errors[k] = f"{name} must be {what}; its smallest eigenvalue is {float(lo[k]):.3g}"
+    return sym, errors
+
+
+def check_weight_stack(
+    name: str, value: np.ndarray, n: int, *, diagonal: bool, pd: bool = False, context: str = ""
+) -> tuple[np.ndarray, list[str | None]]:
+    """``check_weight`` of each item of a float stack: diagonals [N, n] if ``diagonal``, else
+    matrices [N, n, n]. Returns (matrices [N, n, n], message or None per item). A stack of
+    the wrong item shape raises ``FootlabError`` with the message every item would get."""
+    value = np.asarray(value, dtype=float)
+    N = value.shape[0]
+    if diagonal:
+        if value.shape[1:] != (n,):
+            raise FootlabError(
+                f"{name} diagonal must have length {n}{_ctx(context)}; got shape {value.shape[1:]}"
+            )
+        errors: list[str | None] = [None] * N
+        for k in np.flatnonzero(~np.isfinite(value).all(axis=1)):
+            errors[k] = f"{name} diagonal must be finite; got {value[k].tolist()}"
+        full = np.zeros((N, n, n))
+        full[:, np.arange(n), np.arange(n)] = value
+    else:
+        if value.shape[1:] != (n, n):
+            raise FootlabError(
+                f"Incompatible dimensions of {name} matrix; expected {(n, n)}{_ctx(context)} but found {value.shape[1:]}"
+            )
+        full, errors = value, [None] * N
+    checked, more = check_matrix_stack(name, full, psd=not pd, pd=pd)
+    return checked, [e or f for e, f in zip(errors, more)]
+
+
+def check_weights(
+    name: str, values: list, n: int, *, pd: bool = False, context: str = ""
+) -> tuple[np.ndarray, list[str | None]]:
+    """``check_weight`` of each of a list of weights as given (None, diagonals, matrices, or
+    anything else), the ones of the right shapes checked as two stacks (diagonals, matrices).
+    Returns (matrices [N, n, n], identity where None or failed; message or None per item)."""
+    N = len(values)
+    out = np.broadcast_to(np.eye(n), (N, n, n)).copy()
+    errors: list[str | None] = [None] * N
+    diag: list[int] = []
+    full: list[int] = []
+    arrays: list = [None] * N
+    for k, v in enumerate(values):
+        if v is None:
+            continue
+        try:
+            a = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            errors[k] = f"{name} must be a matrix of numbers"
+            continue
+        if a.shape == (n,):
+            diag.append(k)
+        elif a.shape == (n, n):
+            full.append(k)
+        else:  # a shape error: the scalar check words it
+            try:
+                check_weight(name, a, n, pd=pd, context=context)
+            except FootlabError as e:
+                errors[k] = str(e)
+            continue
+        arrays[k] = a
+    for rows, is_diag in ((diag, True), (full, False)):
+        if rows:
+            checked, errs = check_weight_stack(
+                name, np.stack([arrays[k] for k in rows]), n, diagonal=is_diag, pd=pd, context=context
+            )
+            for k, m, e in zip(rows, checked, errs):
+                if e:
+                    errors[k] = e
+                else:
+                    out[k] = m
+    return out, errors
+
+
+def check_positive_stack(name: str, values: np.ndarray, unit: str = "") -> list[str | None]:
+    """``check_positive`` of each entry of a float array: a message or None per entry."""
+    values = np.asarray(values, dtype=float)
+    errors: list[str | None] = [None] * values.size
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.isfinite(values) & (values > 0))
+    for k in np.flatnonzero(bad):
+        errors[k] = f"{name} must be finite and > 0{(' ' + unit) if unit else ''}; got {float(values[k])}"
+    return errors

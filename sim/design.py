@@ -24,15 +24,24 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import cache
 
 import numpy as np
 
-from footlab.sim.checks import DesignError, FootlabError, check_matrix, check_weight
+from footlab.sim.checks import (
+    DesignError,
+    FootlabError,
+    check_matrix,
+    check_positive_stack,
+    check_weight,
+    check_weight_stack,
+    check_weights,
+)
 from footlab.sim.lqr import dlqr_batch
 from footlab.sim.lqr import prepare as prepare_solver
 from footlab.sim.model import common_states, integrator_plant, plant
 from footlab.sim.params import BalanceParams
-from footlab.sim.structure import Structure, analyse, analyse_batch
+from footlab.sim.structure import Structure, analyse, analyse_batch, analyse_columns
 
 K_ROBOT = np.array([[468.0, 1.0, 0.001, -0.998], [468.0, 1.0, -0.998, 0.001]])  # Eq. 10
 K_PAPER = np.array([[468.0, 185.0, 0.001, -0.998], [468.0, 185.0, -0.998, 0.001]])  # Eq. 9
@@ -67,13 +76,27 @@ SHIFT_RATE = 1.0  # rad/s
 
 
 def native(case: str, feet: int = 2) -> Native:
-    """The native design problem of ``case`` for ``feet`` ankles."""
-    if case not in CASES:
+    """The native design problem of ``case`` for ``feet`` ankles (one shared, read-only
+    instance per (case, feet): it is asked for on every design)."""
+    if not isinstance(case, str) or case not in CASES:
         raise FootlabError(f"unknown case {case!r}; choose one of {sorted(CASES)} (or 'custom' with K)")
     if not isinstance(feet, (int, np.integer)) or isinstance(feet, bool) or not 1 <= feet <= MAX_FEET:
         raise FootlabError(f"feet must be an integer from 1 to {MAX_FEET}; got {feet!r}")
     if feet != 2 and case not in ANY_FEET:
         raise FootlabError(f"case {case!r} is defined for 2 feet only; got feet = {feet}")
+    return _native(case, int(feet))
+
+
+@cache
+def _native(case: str, feet: int) -> Native:
+    nat = _build_native(case, feet)
+    for a in (nat.mix, nat.T, nat.share):
+        if a is not None:
+            a.setflags(write=False)
+    return nat
+
+
+def _build_native(case: str, feet: int) -> Native:
     n = feet + 2
     eye2 = np.eye(2, n)
     if case == "sum":
@@ -156,7 +179,8 @@ def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2, 
     if case == "robot":
         Kn = np.broadcast_to(K_ROBOT, (N, 2, 4)).copy()
         return Kn.copy(), Kn, [None] * N
-    A, B = integrator_plant(ml * nat.mass_scale, inertia * nat.mass_scale, g, ts, nat.mix)
+    with np.errstate(all="ignore"):  # extreme parameters overflow: dlqr_batch refuses those items
+        A, B = integrator_plant(ml * nat.mass_scale, inertia * nat.mass_scale, g, ts, nat.mix)
     Q = np.broadcast_to(np.eye(n) if Q is None else np.asarray(Q, float), (N, n, n))
     R = np.broadcast_to(np.eye(m) if R is None else np.asarray(R, float), (N, m, m))
     sol = dlqr_batch(A, B, Q, R, nat.states, threads, shift=1.0 - SHIFT_RATE * ts)
@@ -192,53 +216,292 @@ def from_gains(K, params: BalanceParams | None = None, feet: int = 2, case: str 
 
 
 def check_request(case: str = "coupled", params=None, Q=None, R=None, feet: int = 2):
-    """Checked (case, params, feet, Q, R) of one design request; raises ``FootlabError``."""
-    params = params if isinstance(params, BalanceParams) else BalanceParams(**(params or {}))
-    nat = native(case, feet)
+    """Checked (case, params, feet, Q, R) of one design request; raises ``FootlabError``.
+    (``design_batch`` checks a batch's weights as stacks, with the same messages.)"""
+    case, params, feet, Q, R = _request_parts(case, params, Q, R, feet)
     if case == "robot":
-        if Q is not None or R is not None:
-            raise FootlabError("case 'robot' uses the fixed gains of Eq. 10; Q and R do not apply")
         return case, params, feet, None, None
-    n, m = len(nat.states), nat.mix.shape[1]
-    ctx = f"for case {case!r} (states {', '.join(nat.states)})"
-    Qm = check_weight("Q", Q, n, context=ctx)
-    Rm = check_weight("R", R, m, pd=True, context=f"for case {case!r} ({m} input{'s' * (m > 1)})")
+    n, m = weight_shapes(case, feet)
+    Qm = check_weight("Q", Q, n, context=_q_context(case, feet))
+    Rm = check_weight("R", R, m, pd=True, context=_r_context(case, feet))
     return case, params, feet, Qm, Rm
+
+
+def _request_parts(case: str = "coupled", params=None, Q=None, R=None, feet: int = 2):
+    """Everything of one request checked but its weights, in ``check_request``'s order."""
+    params = params if isinstance(params, BalanceParams) else BalanceParams(**(params or {}))
+    native(case, feet)
+    if case == "robot" and (Q is not None or R is not None):
+        raise FootlabError("case 'robot' uses the fixed gains of Eq. 10; Q and R do not apply")
+    return case, params, feet, Q, R
+
+
+def _q_context(case: str, feet: int) -> str:
+    return f"for case {case!r} (states {', '.join(native(case, feet).states)})"
+
+
+def _r_context(case: str, feet: int) -> str:
+    m = weight_shapes(case, feet)[1]
+    return f"for case {case!r} ({m} input{'s' * (m > 1)})"
 
 
 def design_batch(requests: list[dict]) -> list[Design | FootlabError]:
     """Design many requests (dicts of ``design``'s arguments) in as few vectorised solves as
-    possible: requests are grouped by (case, feet) and each group is one ``dlqr_batch``.
+    possible: requests are grouped by (case, feet), the weights of a group are checked as
+    stacks (``sim.checks.check_weights``) and each group is one ``dlqr_batch``.
 
-    Returns, in order, a ``Design`` or the ``FootlabError`` that request raised; one bad
-    request does not fail the others.
+    Returns, in order, a ``Design`` or the ``FootlabError`` that request raised (the one
+    ``check_request`` would raise for it alone); one bad request does not fail the others.
     """
     out: list[Design | FootlabError | None] = [None] * len(requests)
     groups: dict[tuple[str, int], list[tuple[int, tuple]]] = {}
     for i, req in enumerate(requests):
         try:
-            checked = check_request(**req)
+            parts = _request_parts(**req)
         except FootlabError as e:
             out[i] = e
             continue
         except TypeError as e:  # unknown parameter names
-            out[i] = FootlabError(str(e).replace(".__init__()", ""))
+            out[i] = FootlabError(
+                str(e).replace(".__init__()", "").replace("_request_parts()", "check_request()")
+            )
             continue
-        groups.setdefault((checked[0], checked[2]), []).append((i, checked))
+        groups.setdefault((parts[0], parts[2]), []).append((i, parts))
     for (case, feet), items in groups.items():
+        if case != "robot":
+            n, m = weight_shapes(case, feet)
+            Qs, q_err = check_weights("Q", [c[3] for _, c in items], n, context=_q_context(case, feet))
+            Rs, r_err = check_weights(
+                "R", [c[4] for _, c in items], m, pd=True, context=_r_context(case, feet)
+            )
+            keep = []
+            for j, (i, _) in enumerate(items):
+                if q_err[j] or r_err[j]:
+                    out[i] = FootlabError(q_err[j] or r_err[j])
+                else:
+                    keep.append(j)
+            items = [items[j] for j in keep]
+            Qs, Rs = Qs[keep], Rs[keep]
+        if not items:
+            continue
         ps = [c[1] for _, c in items]
         cols = [np.array([getattr(p, f) for p in ps]) for f in ("ml", "inertia", "g", "ts")]
-        Q = None if case == "robot" else np.stack([c[3] for _, c in items])
-        R = None if case == "robot" else np.stack([c[4] for _, c in items])
+        Q = None if case == "robot" else Qs
+        R = None if case == "robot" else Rs
         K, Kn, errors = design_arrays(case, *cols, Q=Q, R=R, feet=feet)
         nat = native(case, feet)
         states = common_states(feet)
         solved = [j for j, e in enumerate(errors) if not e]
-        A, B = integrator_plant(*(c[solved] for c in cols), np.eye(feet))  # = plant(p, feet) each
+        with np.errstate(all="ignore"):
+            A, B = integrator_plant(*(c[solved] for c in cols), np.eye(feet))  # = plant(p, feet) each
         structures = dict(zip(solved, analyse_batch(K[solved], A, B)))
-        for j, (i, (_, p, _, Qm, Rm)) in enumerate(items):
+        for j, (i, (_, p, _, _, _)) in enumerate(items):
             if errors[j]:
                 out[i] = DesignError(f"case {case!r}: {errors[j]}")
                 continue
+            Qm = None if case == "robot" else Qs[j]
+            Rm = None if case == "robot" else Rs[j]
             out[i] = Design(case, p, feet, states, K[j], nat.states, Kn[j], Qm, Rm, structures[j])
     return out  # type: ignore[return-value]
+
+
+# --- many designs of one case, as columns ------------------------------------------------
+
+TS_MAX = 0.1  # s, BalanceParams' bound on ts (the tests compare the two messages)
+TABLE_CHUNK = 16_384  # rows solved and analysed at a time: bounds the memory of a large table
+STRUCTURE_FIELDS = (
+    "P",
+    "D",
+    "I1",
+    "I2",
+    "cross_coupling",
+    "symmetric",
+    "stability_margin",
+    "spectral_radius",
+)
+
+
+@dataclass(frozen=True)
+class DesignTable:
+    """Designs of one case as columns: row i of every array is design i.
+
+    A row that cannot be solved has NaN gains, no poles (NaN) and its reason in ``errors``.
+    Without analysis (``design_table(..., analyse=False)``) ``poles``, ``hidden``,
+    ``stable`` and ``structure`` are None.
+    """
+
+    case: str
+    feet: int
+    states: list[str]  # common state names
+    native_states: list[str]
+    K: np.ndarray  # [N, feet, feet + 2] on the common state, u = -K x (N m per state unit)
+    native_K: np.ndarray  # [N, m, n] as the paper states the case
+    errors: list[str | None]  # why row i has no design, or None
+    poles: np.ndarray | None = None  # [N, feet + 2] complex, all closed-loop eigenvalues
+    hidden: np.ndarray | None = None  # [N, feet + 2] bool, as Structure.hidden
+    stable: np.ndarray | None = None  # [N] bool
+    structure: dict[str, np.ndarray] | None = None  # STRUCTURE_FIELDS -> [N] (cross_coupling NaN if I1 = 0)
+
+    def __len__(self) -> int:
+        return len(self.errors)
+
+
+def _rows(name: str, value, item_ndim: int) -> np.ndarray:
+    """``value`` as a float array with one leading axis of rows (one item: one row)."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise FootlabError(
+            f"{name} must be a number, or a list with one entry per design, of numbers"
+        ) from None
+    if a.ndim == item_ndim:
+        return a[None]
+    if a.ndim != item_ndim + 1:
+        what = ("a number", "a vector", "a matrix")[item_ndim]
+        raise FootlabError(f"{name} must be {what} or a list of them, one per design; got shape {a.shape}")
+    return a
+
+
+def _refuse(name: str, errors: list[str | None], rows: int) -> None:
+    """Raise ``FootlabError`` for the first bad row of a column, naming how many are bad."""
+    bad = [k for k, e in enumerate(errors) if e]
+    if not bad:
+        return
+    first = errors[bad[0]] if rows == 1 else f"row {bad[0]}: {errors[bad[0]]}"
+    more = f" ({len(bad) - 1} more row{'s' * (len(bad) > 2)} of {name} also invalid)" if len(bad) > 1 else ""
+    raise FootlabError(first + more)
+
+
+def design_table(
+    case: str = "coupled",
+    *,
+    ml=None,
+    inertia=None,
+    g=None,
+    ts=None,
+    Q=None,
+    R=None,
+    Q_diag=None,
+    R_diag=None,
+    feet: int = 2,
+    analyse: bool = True,
+    threads: int | None = None,
+) -> DesignTable:
+    """Design one case over N rows of parameters and weights, as columns.
+
+    Each column is one value for every row or one per row: ``ml``, ``inertia``, ``g``,
+    ``ts`` scalars or [N]; ``Q_diag`` [n] or [N, n]; ``Q`` [n, n] or [N, n, n] (a 1-D ``Q``
+    is a diagonal, as in ``design``); ``R``/``R_diag`` likewise with m. N is the longest
+    column; a column of any other length than 1 or N is refused, naming the columns. Bad
+    input in any row (out of range, non-finite, non-symmetric or indefinite weights) raises
+    ``FootlabError`` naming the row; a row LQR cannot solve gets its reason in ``errors``
+    and NaN gains, and the others are answered. Each row's answer is the one ``design``
+    gives it alone (to the last bit, but for the analysis on a large stack: see tests).
+    """
+    nat = native(case, feet)
+    n, m = len(nat.states), nat.mix.shape[1]
+    defaults = BalanceParams()
+    params = {
+        k: _rows(k, getattr(defaults, k) if v is None else v, 0)
+        for k, v in (("ml", ml), ("inertia", inertia), ("g", g), ("ts", ts))
+    }
+    weights = {"Q": Q, "R": R, "Q_diag": Q_diag, "R_diag": R_diag}
+    for w in ("Q", "R"):
+        if weights[w] is not None and weights[f"{w}_diag"] is not None:
+            raise FootlabError(f"give {w} or {w}_diag, not both")
+        if weights[w] is not None and np.ndim(weights[w]) == 1:  # a diagonal, as design() takes it
+            weights[f"{w}_diag"], weights[w] = weights[w], None
+    given = {k: v for k, v in weights.items() if v is not None}
+    if case == "robot" and given:
+        raise FootlabError("case 'robot' uses the fixed gains of Eq. 10; Q and R do not apply")
+    cols = {**params, **{k: _rows(k, v, 1 if k.endswith("_diag") else 2) for k, v in given.items()}}
+    explicit = {"ml": ml, "inertia": inertia, "g": g, "ts": ts, **given}
+    lengths = {k: len(a) for k, a in cols.items() if explicit[k] is not None}
+    N = max(lengths.values(), default=1)
+    off = {k: v for k, v in lengths.items() if v not in (1, N)}
+    if off:
+        longest = next(k for k, v in lengths.items() if v == N)
+        raise FootlabError(
+            "columns of different lengths: "
+            + ", ".join(f"{k} has {v} row{'s' * (v != 1)}" for k, v in off.items())
+            + f", but {longest} has {N}; each column has one row (for every design) or N = {N}"
+        )
+    for k, unit in (("ml", "kg m"), ("inertia", "kg m^2"), ("g", "m/s^2"), ("ts", "s")):
+        _refuse(k, check_positive_stack(k, cols[k], unit), len(cols[k]))
+    ts_col = cols["ts"]
+    _refuse(
+        "ts",
+        [
+            None
+            if t <= TS_MAX
+            else f"ts must be <= {TS_MAX:g} s for the Euler model of Eq. 3; got {float(t)}"
+            for t in ts_col
+        ]
+        if (ts_col > TS_MAX).any()
+        else [],
+        len(ts_col),
+    )
+    Qs = Rs = None
+    if case != "robot":
+        checked = {}
+        for w, size, pd, ctx in (
+            ("Q", n, False, _q_context(case, feet)),
+            ("R", m, True, _r_context(case, feet)),
+        ):
+            form = f"{w}_diag" if f"{w}_diag" in cols else w if w in cols else None
+            if form is None:
+                checked[w] = np.eye(size)[None]
+                continue
+            stack, errs = check_weight_stack(w, cols[form], size, diagonal=form != w, pd=pd, context=ctx)
+            _refuse(form, errs, len(stack))
+            checked[w] = stack
+        Qs, Rs = checked["Q"], checked["R"]
+    K = np.full((N, feet, feet + 2), np.nan)
+    Kn = np.full((N, m, n), np.nan)
+    errors: list[str | None] = [None] * N
+    out = {}
+    if analyse:
+        out = {"poles": np.full((N, feet + 2), np.nan, complex), "hidden": np.zeros((N, feet + 2), bool)}
+        out |= {f: np.full(N, np.nan) for f in STRUCTURE_FIELDS}
+        out["symmetric"] = np.zeros(N, bool)
+        out["stable"] = np.zeros(N, bool)
+    for start in range(0, N, TABLE_CHUNK):
+        rows = slice(start, min(N, start + TABLE_CHUNK))
+        c = rows.stop - start
+
+        def take(a, c=c, rows=rows):  # this chunk of a column of 1 or N rows
+            return np.broadcast_to(a, (c, *a.shape[1:])) if len(a) == 1 else a[rows]
+
+        p = [take(cols[k]) for k in ("ml", "inertia", "g", "ts")]
+        Kc, Knc, errs = design_arrays(
+            case,
+            *p,
+            Q=None if Qs is None else take(Qs),
+            R=None if Rs is None else take(Rs),
+            feet=feet,
+            threads=threads,
+        )
+        K[rows], Kn[rows] = Kc, Knc
+        errors[rows] = [f"case {case!r}: {e}" if e else None for e in errs]
+        if analyse:
+            solved = np.flatnonzero([not e for e in errs])
+            if solved.size:
+                with np.errstate(all="ignore"):
+                    A, B = integrator_plant(*(x[solved] for x in p), np.eye(feet))
+                for f, col in analyse_columns(Kc[solved], A, B).items():
+                    out[f][start + solved] = col
+    if not analyse:
+        return DesignTable(case, feet, common_states(feet), nat.states, K, Kn, errors)
+    return DesignTable(
+        case,
+        feet,
+        common_states(feet),
+        nat.states,
+        K,
+        Kn,
+        errors,
+        poles=out["poles"],
+        hidden=out["hidden"],
+        stable=out["stable"],
+        structure={f: out[f] for f in STRUCTURE_FIELDS},
+    )

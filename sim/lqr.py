@@ -123,14 +123,30 @@ def dlqr_batch(
             ok[i] = True
     errors: list[str | None] = [None] * N
     for i in np.flatnonzero(~ok):
-        with np.errstate(all="ignore"):
-            errors[i] = diagnose(A[i], B[i], Q[i], state_names) or (
-                f"the Riccati solver did not converge (relative residual {rel[i]:.2g}); "
-                "the weights may be too ill-conditioned"
-            )
+        errors[i] = _why(A[i], B[i], Q[i], R[i], state_names, rel[i])
         K[i] = np.nan
         P[i] = np.nan
     return BatchSolution(K=K, P=P, errors=errors)
+
+
+def _why(A, B, Q, R, state_names, rel) -> str:
+    """The reason an item has no answer: a problem not finite in double precision (extreme
+    parameters overflow the plant), the PBH diagnosis, or a solver that did not converge."""
+    for name, x in (("A", A), ("B", B), ("Q", Q), ("R", R)):
+        if not np.all(np.isfinite(x)):
+            return (
+                f"the plant is not finite in double precision ({name} has {np.size(x) - np.isfinite(x).sum()} "
+                "entries that overflowed); the parameters are too extreme to design for"
+            )
+    with np.errstate(all="ignore"):
+        try:
+            reason = diagnose(A, B, Q, state_names)
+        except np.linalg.LinAlgError:  # eig or SVD did not converge: nothing to diagnose with
+            reason = None
+    return reason or (
+        f"the Riccati solver did not converge (relative residual {rel:.2g}); "
+        "the weights may be too ill-conditioned"
+    )
 
 
 def _rescue(A, B, Q, R, P0, newton_steps: int = 8):
@@ -156,7 +172,7 @@ def _rescue(A, B, Q, R, P0, newton_steps: int = 8):
                 continue
             for _ in range(newton_steps + 1):
                 K, rel, fine = _gain(A, B, Q, R, P)
-                if not np.all(np.isfinite(K)) or np.max(np.abs(np.linalg.eigvals(A - B @ K))) >= 1:
+                if not np.all(np.isfinite(K)) or not _stabilises(A - B @ K):
                     break
                 if rel <= _RESIDUAL_TOL:
                     best = (P + P.T) / 2, K, rel
@@ -168,6 +184,16 @@ def _rescue(A, B, Q, R, P0, newton_steps: int = 8):
                 except (ValueError, np.linalg.LinAlgError):
                     break
     return best
+
+
+def _stabilises(Ac) -> bool:
+    """All eigenvalues of the closed loop Ac inside the unit disc (False if not finite)."""
+    if not np.all(np.isfinite(Ac)):
+        return False
+    try:
+        return bool(np.max(np.abs(np.linalg.eigvals(Ac))) < 1)
+    except np.linalg.LinAlgError:
+        return False
 
 
 def dlqr(A, B, Q, R, state_names: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:

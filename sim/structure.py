@@ -38,6 +38,30 @@ def analyse(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> Structure:
 def analyse_batch(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> list[Structure]:
     """``analyse`` of a stack: K [N, feet, feet+2], A [N, n, n], B [N, n, feet]. One
     eigen-decomposition call for the stack; item i's answer does not depend on the others."""
+    c = analyse_columns(K, A, B)
+    return [
+        Structure(
+            P=float(c["P"][i]),
+            D=float(c["D"][i]),
+            I1=float(c["I1"][i]),
+            I2=float(c["I2"][i]),
+            cross_coupling=None if np.isnan(c["cross_coupling"][i]) else float(c["cross_coupling"][i]),
+            symmetric=bool(c["symmetric"][i]),
+            poles=c["poles"][i],
+            hidden=c["hidden"][i],
+            stability_margin=float(c["stability_margin"][i]),
+            spectral_radius=float(c["spectral_radius"][i]),
+            stable=bool(c["stable"][i]),
+        )
+        for i in range(K.shape[0])
+    ]
+
+
+def analyse_columns(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> dict[str, np.ndarray]:
+    """``analyse_batch`` as columns: arrays [N] named as ``Structure``'s fields (``poles``
+    [N, n] complex, ``hidden`` [N, n]; ``cross_coupling`` NaN where I1 == 0). An item whose
+    closed loop is not finite (an overflowing plant) gets NaN poles and is not stable; it
+    does not stop the others' eigen-decomposition."""
     K = np.asarray(K, float)
     N, feet, n = K.shape
     integ = K[:, :, 2:]
@@ -45,11 +69,19 @@ def analyse_batch(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> list[Structure
     off = ~np.eye(feet, dtype=bool)
     I1 = diag.mean(axis=1)
     I2 = integ[:, off].mean(axis=1) if feet > 1 else np.zeros(N)
-    poles, vecs = np.linalg.eig(A - B @ K)
-    # PBH: a mode is hidden when its eigenvector produces no θ, θ̇ or torque.
-    C = np.concatenate([np.broadcast_to(np.eye(2, n), (N, 2, n)), -K], axis=1)
-    seen = np.linalg.norm(C @ vecs, axis=1)
-    hidden = seen <= 1e-9 * np.linalg.norm(C, axis=(1, 2))[:, None] * np.linalg.norm(vecs, axis=1)
+    with np.errstate(all="ignore"):
+        Acl = A - B @ K
+    good = np.isfinite(Acl).all(axis=(1, 2))
+    poles = np.full((N, n), np.nan, complex)
+    hidden = np.zeros((N, n), bool)
+    if good.any():
+        Kg = K[good] if not good.all() else K
+        p, vecs = np.linalg.eig(Acl[good] if not good.all() else Acl)
+        # PBH: a mode is hidden when its eigenvector produces no θ, θ̇ or torque.
+        C = np.concatenate([np.broadcast_to(np.eye(2, n), (len(p), 2, n)), -Kg], axis=1)
+        seen = np.linalg.norm(C @ vecs, axis=1)
+        h = seen <= 1e-9 * np.linalg.norm(C, axis=(1, 2))[:, None] * np.linalg.norm(vecs, axis=1)
+        poles[good], hidden[good] = p, h
     mags = np.abs(poles)
     margin = np.where(hidden, 0.0, mags).max(axis=1)
     # Eq. 5's symmetry, to what double precision resolves of the whole gain (I1 can be
@@ -61,20 +93,18 @@ def analyse_batch(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> list[Structure
         & (np.abs(diag - diag[:, :1]) <= tol).all(axis=1)
         & (np.abs(cross - cross[:, :1]).max(axis=2) <= tol).all(axis=1)
     )
-    P, D = K[:, :, 0].mean(axis=1), K[:, :, 1].mean(axis=1)
-    return [
-        Structure(
-            P=float(P[i]),
-            D=float(D[i]),
-            I1=float(I1[i]),
-            I2=float(I2[i]),
-            cross_coupling=abs(float(I2[i])) / abs(float(I1[i])) if I1[i] != 0 else None,
-            symmetric=bool(perm_ok[i]),
-            poles=poles[i],
-            hidden=hidden[i],
-            stability_margin=float(margin[i]),
-            spectral_radius=float(mags[i].max()),
-            stable=bool(margin[i] < 1.0),
-        )
-        for i in range(N)
-    ]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cc = np.where(I1 != 0, np.abs(I2) / np.abs(I1), np.nan)
+    return {
+        "P": K[:, :, 0].mean(axis=1),
+        "D": K[:, :, 1].mean(axis=1),
+        "I1": I1,
+        "I2": I2,
+        "cross_coupling": cc,
+        "symmetric": perm_ok,
+        "poles": poles,
+        "hidden": hidden,
+        "stability_margin": margin,
+        "spectral_radius": mags.max(axis=1),
+        "stable": margin < 1.0,
+    }
