@@ -21,8 +21,9 @@ from contextlib import contextmanager
 
 import anyio
 import numpy as np
-from fastapi import APIRouter
-from fastapi.responses import JSONResponse
+import orjson
+from fastapi import APIRouter, HTTPException, Request
+from fastapi.responses import JSONResponse, Response
 
 from footlab.server.schemas import (
     MAX_BATCH,
@@ -35,13 +36,30 @@ from footlab.server.schemas import (
     DesignRequest,
     ErrorOut,
     InvalidItem,
+    MAX_TABLE,
+    MAX_TABLE_BODY,
+    TABLE_FIELDS,
+    TableOut,
+    TableRequest,
     SimulateOut,
     SimulateRequest,
     design_response,
     finite,
+    parse_table,
 )
 from footlab.sim.checks import FootlabError
-from footlab.sim.design import ANY_FEET, CASES, MAX_FEET, Design, design_batch, from_gains, native, weight_shapes
+from footlab.sim.design import (
+    ANY_FEET,
+    CASES,
+    MAX_FEET,
+    Design,
+    DesignTable,
+    design_batch,
+    design_table,
+    from_gains,
+    native,
+    weight_shapes,
+)
 from footlab.sim.linear_sim import MAX_STEPS, simulate
 from footlab.sim.metrics import Run, series, summarise
 from footlab.sim.mujoco_sim import run as mujoco_run
@@ -62,6 +80,11 @@ class FiniteJSONResponse(JSONResponse):
             return json.dumps(finite(content), allow_nan=False, separators=(",", ":")).encode()
 
 
+# What a numerical breakdown on extreme inputs raises. Anything else (a ValueError, a
+# TypeError, ...) out of sim is a bug: it goes on to the app's handler, a counted 500.
+NUMERICAL_FAILURES = (np.linalg.LinAlgError, OverflowError, FloatingPointError, ZeroDivisionError)
+
+
 @contextmanager
 def numerics(what: str) -> Iterator[None]:
     """Run a ``sim`` call: float warnings off (non-finite results come back as null and
@@ -69,9 +92,7 @@ def numerics(what: str) -> Iterator[None]:
     try:
         with np.errstate(all="ignore"):
             yield
-    except FootlabError:
-        raise
-    except (ValueError, ArithmeticError) as e:  # LinAlgError, OverflowError, ...
+    except NUMERICAL_FAILURES as e:
         raise FootlabError(
             f"the {what} failed numerically ({type(e).__name__}: {e}); the inputs may be too extreme"
         ) from e
@@ -286,3 +307,87 @@ def simulate_(req: SimulateRequest):
             "series": samples,
         }
     )
+
+
+# --- POST /api/design/table -------------------------------------------------------------------
+
+
+def _nulled(a: np.ndarray, bad: list[int]):
+    """A column for orjson: the array itself, or (if some rows have no design) a list with
+    null in those rows."""
+    if not bad:
+        return a
+    rows = list(a) if a.ndim > 1 else a.tolist()
+    for i in bad:
+        rows[i] = None
+    return rows
+
+
+def table_response(t: DesignTable, fields: list[str]) -> bytes:
+    """The JSON of POST /api/design/table: the fields asked for, columns of N rows."""
+    bad = [i for i, e in enumerate(t.errors) if e]
+    out: dict = {
+        "case": t.case,
+        "feet": t.feet,
+        "count": len(t),
+        "states": t.states,
+        "native_states": t.native_states,
+    }
+    if "K" in fields:
+        out["K"] = _nulled(t.K, bad)
+    if "native_K" in fields:
+        out["native_K"] = _nulled(t.native_K, bad)
+    if "stable" in fields:
+        out["stable"] = _nulled(t.stable, bad)
+    if "poles" in fields:
+        out["poles"] = _nulled(np.stack([t.poles.real, t.poles.imag], axis=-1), bad)
+    if "hidden" in fields:
+        out["hidden"] = _nulled(t.hidden, bad)
+    if "structure" in fields:
+        out["structure"] = {k: _nulled(v, bad) for k, v in t.structure.items()}
+    out["errors"] = t.errors
+    return orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def _table(body: bytes) -> bytes:
+    kwargs, fields, rows = parse_table(body)
+    if rows > MAX_TABLE:
+        raise HTTPException(413, f"table of {rows} designs exceeds the limit of {MAX_TABLE} per request")
+    analyse = any(f in fields for f in ("stable", "poles", "hidden", "structure"))
+    with numerics("design"):
+        t = design_table(**kwargs, analyse=analyse)
+    return table_response(t, fields)
+
+
+_table_gates: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, asyncio.Semaphore] = (
+    weakref.WeakKeyDictionary()
+)
+
+
+@router.post(
+    "/design/table",
+    summary=f"Design one case over up to {MAX_TABLE} rows of parameters and weights, as columns",
+    description=f"Each of `params.ml`, `params.inertia`, `params.g`, `params.ts`, `Q_diag` ([n] or [N][n]), "
+    f"`R_diag`, `Q` ([n][n] or [N][n][n]) and `R` is one value for every row or one per row; N is the "
+    f"longest column, and a column of another length than 1 or N is a 422 naming the columns. Bad input in "
+    f"any row (out of range, non-finite, non-symmetric or indefinite weights) is a 422 naming the row; a row "
+    f"LQR cannot solve gets null in every column and its reason in `errors`, and the others are answered. "
+    f"`fields` picks the columns of the answer ({', '.join(TABLE_FIELDS)}; default all). At most {MAX_TABLE} "
+    f"rows (HTTP 413 beyond) and a body of {MAX_TABLE_BODY >> 20} MiB (HTTP 413). Requests are solved one "
+    "at a time.",
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": TableRequest.model_json_schema()}},
+        }
+    },
+    responses={200: {"model": TableOut}},
+    response_class=Response,
+)
+async def design_table_(request: Request):
+    body = await request.body()
+    loop = asyncio.get_running_loop()
+    gate = _table_gates.get(loop) or _table_gates.setdefault(loop, asyncio.Semaphore(1))
+    async with gate:  # one table at a time: a 100,000-row request holds ~100 MiB while solved
+        content = await anyio.to_thread.run_sync(_table, body)
+    return Response(content, media_type="application/json")

@@ -26,7 +26,15 @@ from footlab.server.lab import router as lab_router
 from footlab.server.lab import start_lab
 from footlab.server.proxy import router as proxy_router
 from footlab.server.report import router as report_router
-from footlab.server.schemas import MAX_BATCH, MAX_POINTS, MUJOCO_MAX_SECONDS, TOO_LARGE, validation_message
+from footlab.server.schemas import (
+    MAX_BATCH,
+    MAX_POINTS,
+    MAX_TABLE,
+    MAX_TABLE_BODY,
+    MUJOCO_MAX_SECONDS,
+    TOO_LARGE,
+    validation_message,
+)
 from footlab.sim.checks import FootlabError
 from footlab.sim.linear_sim import MAX_STEPS
 
@@ -38,8 +46,8 @@ DESCRIPTION = f"""
 Gain design and simulation for *Coordinating Feet in Bipedal Balance*: a single-link
 inverted pendulum on two ankles, each with its own torque integrator.
 
-Limits: request body {MAX_BODY // 1024} KiB (HTTP 413 beyond); `/api/design/batch` at most
-{MAX_BATCH} items (HTTP 413 beyond); `/api/simulate` at most {MAX_STEPS} time steps on the
+Limits: request body {MAX_BODY // 1024} KiB (HTTP 413 beyond; `/api/design/table`:
+{MAX_TABLE_BODY >> 20} MiB and {MAX_TABLE} rows); `/api/design/batch` at most {MAX_BATCH} items (HTTP 413 beyond); `/api/simulate` at most {MAX_STEPS} time steps on the
 linear engine and {MUJOCO_MAX_SECONDS:g} s on the MuJoCo engine, and `max_points` ≤ {MAX_POINTS}
 samples per series (default 1000).
 
@@ -57,17 +65,19 @@ class BodyLimit:
     buffered (it is at most ``max_bytes``) and replayed to the app.
     """
 
-    def __init__(self, app, max_bytes: int = MAX_BODY):
-        self.app, self.max_bytes = app, max_bytes
+    def __init__(self, app, max_bytes: int = MAX_BODY, routes: dict[str, int] | None = None):
+        # routes: paths with a limit of their own (POST /api/design/table's columns)
+        self.app, self.max_bytes, self.routes = app, max_bytes, routes or {}
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        limit = self.routes.get(scope["path"], self.max_bytes)
         length = dict(scope["headers"]).get(b"content-length")
         if length is not None and not length.isdigit():
             return await JSONResponse({"detail": "invalid Content-Length header"}, 400)(scope, receive, send)
-        if length is not None and int(length) > self.max_bytes:
-            return await self._too_large(scope, receive, send)
+        if length is not None and int(length) > limit:
+            return await self._too_large(limit, scope, receive, send)
         chunks, size = [], 0
         while True:
             message = await receive()
@@ -75,8 +85,8 @@ class BodyLimit:
                 return
             chunks.append(message.get("body", b""))
             size += len(chunks[-1])
-            if size > self.max_bytes:
-                return await self._too_large(scope, receive, send)
+            if size > limit:
+                return await self._too_large(limit, scope, receive, send)
             if not message.get("more_body", False):
                 break
         body, replayed = b"".join(chunks), False
@@ -90,8 +100,8 @@ class BodyLimit:
 
         await self.app(scope, replay, send)
 
-    async def _too_large(self, scope, receive, send):
-        detail = f"request body too large: the limit is {self.max_bytes} bytes ({self.max_bytes // 1024} KiB)"
+    async def _too_large(self, limit, scope, receive, send):
+        detail = f"request body too large: the limit is {limit} bytes ({limit // 1024} KiB)"
         await JSONResponse({"detail": detail}, status_code=413)(scope, receive, send)
 
 
@@ -162,7 +172,7 @@ def create_app(cors_origins: list[str] | None = None) -> FastAPI:
     app.include_router(report_router)  # GET /api/reproduce, /reproduction/ (the latest report)
     app.include_router(lab_router)  # GET /api/lab/sessions
     app.include_router(proxy_router)  # /lab/: the viser lab, proxied (HTTP + WebSocket)
-    app.add_middleware(BodyLimit)
+    app.add_middleware(BodyLimit, routes={"/api/design/table": MAX_TABLE_BODY})
     origins = cors_origins_from_env() if cors_origins is None else cors_origins
     if origins:  # closed by default: no CORS headers at all
         app.add_middleware(

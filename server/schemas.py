@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
+
+import msgspec
 
 from pydantic import (
     AfterValidator,
@@ -27,6 +29,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from footlab.sim.checks import FootlabError
 from footlab.sim.design import CASES, Design
 from footlab.sim.linear_sim import MAX_STEPS, Push
 from footlab.sim.mujoco_sim import SCENARIOS, Scenario
@@ -343,3 +346,140 @@ def validation_message(errors: list[dict], whole: str = "the request body, sent 
             msg += f"; got {given!r}"
         lines.append(f"{_where(loc)}: {msg}" if loc else msg)
     return "; ".join(lines)
+
+
+# --- POST /api/design/table: one case, many designs, as columns ---------------------------
+# Parsed by msgspec straight into typed, strictly checked lists (no strings or booleans for
+# numbers, no NaN, no unknown fields; ~1.3x orjson's untyped parse on a 100,000-row body,
+# with the checks included), then handed to numpy. Answered by orjson, which writes numpy
+# arrays as they are (~7x faster than going through lists) and NaN as null.
+
+MAX_TABLE = 100_000  # designs per POST /api/design/table
+MAX_TABLE_BODY = 64 << 20  # bytes: 100,000 rows with full per-row Q and R fit
+TABLE_FIELDS = ("K", "native_K", "stable", "poles", "hidden", "structure")
+TABLE_PARAMS = ("ml", "inertia", "g", "ts")
+TABLE_STRUCTURE = ("P", "D", "I1", "I2", "cross_coupling", "symmetric", "stability_margin", "spectral_radius")
+
+
+class _TableParams(msgspec.Struct, forbid_unknown_fields=True):
+    ml: float | list[float] | None = None
+    inertia: float | list[float] | None = None
+    g: float | list[float] | None = None
+    ts: float | list[float] | None = None
+
+
+class _TableBody(msgspec.Struct, forbid_unknown_fields=True):
+    case: str = "coupled"
+    feet: int = 2
+    params: _TableParams | None = None
+    Q: list[list[float | list[float]]] | None = None  # [n][n] or [N][n][n]
+    R: list[list[float | list[float]]] | None = None
+    Q_diag: list[float | list[float]] | None = None  # [n] or [N][n]
+    R_diag: list[float | list[float]] | None = None
+    fields: list[str] | None = None
+
+
+_table_decoder = msgspec.json.Decoder(_TableBody)
+
+
+def _rows_of(value, item_depth: int) -> int:
+    """Rows of a column as sent: 1 for a single item (applied to all), else its length."""
+    depth, v = 0, value
+    while isinstance(v, list) and v:
+        depth, v = depth + 1, v[0]
+    return len(value) if depth > item_depth else 1
+
+
+def parse_table(body: bytes) -> tuple[dict, list[str], int]:
+    """(``sim.design.design_table`` keyword arguments, fields asked for, rows) of a table
+    request body; raises ``FootlabError`` naming what is wrong (a 422)."""
+    if not body.strip():
+        raise FootlabError("the request body, sent as application/json, must be a JSON object (e.g. {})")
+    try:
+        req = _table_decoder.decode(body)
+    except msgspec.ValidationError as e:
+        text = str(e)
+        msg, _, where = text.partition(" - at `$")
+        if msg.startswith("Object contains unknown field `"):
+            name = ".".join(filter(None, (where.rstrip("`").lstrip("."), msg.split("`")[1])))
+            raise FootlabError(
+                f"{name}: Extra inputs are not permitted (a table takes case, feet, params with "
+                f"{', '.join(TABLE_PARAMS)}, Q, R, Q_diag, R_diag and fields)"
+            ) from None
+        if not where:
+            if text.startswith("Expected `object`"):
+                raise FootlabError(
+                    "the request body, sent as application/json, must be a JSON object (e.g. {})"
+                ) from None
+            raise FootlabError(msg) from None
+        raise FootlabError(f"{where.rstrip('`').lstrip('.')}: {msg}") from None
+    except msgspec.DecodeError as e:
+        raise FootlabError(f"invalid JSON body: {e}") from None
+    fields = list(TABLE_FIELDS) if req.fields is None else req.fields
+    unknown = [f for f in fields if f not in TABLE_FIELDS]
+    if unknown:
+        raise FootlabError(f"fields: unknown field {unknown[0]!r}; choose from {', '.join(TABLE_FIELDS)}")
+    params = req.params or _TableParams()
+    kwargs = {k: getattr(params, k) for k in TABLE_PARAMS}
+    kwargs |= {"Q": req.Q, "R": req.R, "Q_diag": req.Q_diag, "R_diag": req.R_diag}
+    rows = max(
+        [_rows_of(v, 0) for k, v in kwargs.items() if k in TABLE_PARAMS and v is not None]
+        + [
+            _rows_of(v, 1 if k.endswith("_diag") else 2)
+            for k, v in kwargs.items()
+            if k not in TABLE_PARAMS and v is not None
+        ],
+        default=1,
+    )
+    return {"case": req.case, "feet": req.feet, **kwargs}, fields, rows
+
+
+class TableRequest(BaseModel):
+    """The body of POST /api/design/table (documentation; the route parses it with msgspec)."""
+
+    model_config = ConfigDict(extra="forbid")
+    case: str = Field("coupled", description=f"one of {', '.join(CASES)}, for every row")
+    feet: int = Field(2, description="number of collinear feet (cases sum, independent, coupled)")
+    params: dict[Literal["ml", "inertia", "g", "ts"], float | list[float]] = Field(
+        default_factory=dict,
+        description="each a number for every row or a list of N (kg m, kg m^2, m/s^2, s; default Table I)",
+    )
+    Q: list[list[float]] | list[list[list[float]]] | None = Field(
+        None, description="state weight: one [n][n] for every row, or [N][n][n]"
+    )
+    R: list[list[float]] | list[list[list[float]]] | None = Field(
+        None, description="input weight: one [m][m] for every row, or [N][m][m]"
+    )
+    Q_diag: list[float] | list[list[float]] | None = Field(None, description="diagonal of Q: [n] or [N][n]")
+    R_diag: list[float] | list[list[float]] | None = Field(None, description="diagonal of R: [m] or [N][m]")
+    fields: list[Literal["K", "native_K", "stable", "poles", "hidden", "structure"]] | None = Field(
+        None, description="columns of the answer (default: all); count, states and errors always come"
+    )
+
+
+class TableStructureOut(BaseModel):
+    P: list[float | None]
+    D: list[float | None]
+    I1: list[float | None]
+    I2: list[float | None]
+    cross_coupling: list[float | None] = Field(description="|I2| / |I1|; null when I1 = 0")
+    symmetric: list[bool | None]
+    stability_margin: list[float | None]
+    spectral_radius: list[float | None]
+
+
+class TableOut(BaseModel):
+    case: str
+    feet: int
+    count: int = Field(description="N, the number of rows")
+    states: list[str] = Field(description="the common state [theta, theta_dot, a_left, a_right]")
+    native_states: list[str]
+    K: list[list[list[float]] | None] | None = Field(
+        None, description="[N][feet][feet+2]; null rows: see errors"
+    )
+    native_K: list[list[list[float]] | None] | None = None
+    stable: list[bool | None] | None = None
+    poles: list[list[tuple[float, float]] | None] | None = Field(None, description="[N][n] of [re, im]")
+    hidden: list[list[bool] | None] | None = None
+    structure: TableStructureOut | None = None
+    errors: list[str | None] = Field(description="per row: null, or why it has no design")

@@ -367,8 +367,8 @@ def _refuse(name: str, errors: list[str | None], rows: int) -> None:
     bad = [k for k, e in enumerate(errors) if e]
     if not bad:
         return
-    first = errors[bad[0]] if rows == 1 else f"row {bad[0]}: {errors[bad[0]]}"
-    more = f" ({len(bad) - 1} more row{'s' * (len(bad) > 2)} of {name} also invalid)" if len(bad) > 1 else ""
+    first = errors[bad[0]] if rows == 1 else f"{name} row {bad[0]}: {errors[bad[0]]}"
+    more = f" ({len(bad) - 1} more row{'s' * (len(bad) > 2)} of {name} invalid too)" if len(bad) > 1 else ""
     raise FootlabError(first + more)
 
 
