@@ -352,7 +352,7 @@ def _rows(name: str, value, item_ndim: int) -> np.ndarray:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise FootlabError(
-            f"{name} must be a number, or a list with one entry per design, of numbers"
+            f"{name} must be numbers in a rectangular array (nested lists of equal lengths)"
         ) from None
     if a.ndim == item_ndim:
         return a[None]
