@@ -22,7 +22,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from footlab.sim.design import Design
+    from footlab.sim.design import Design, DesignTable
     from footlab.sim.metrics import Run
     from footlab.sim.params import BalanceParams
 
@@ -31,9 +31,11 @@ __all__ = [
     "BalanceParams",
     "Design",
     "DesignError",
+    "DesignTable",
     "FootlabError",
     "Run",
     "design",
+    "design_table",
     "simulate",
 ]
 
@@ -44,6 +46,7 @@ _LAZY = {
     "DesignError": "footlab.sim.checks",
     "CASES": "footlab.sim.design",
     "Design": "footlab.sim.design",
+    "DesignTable": "footlab.sim.design",
     "Run": "footlab.sim.metrics",
 }
 
@@ -102,6 +105,84 @@ def design(
     from footlab.sim.design import design as _design
 
     return _design(case, params, Q=Q, R=R, feet=feet)
+
+
+def design_table(
+    case: str = "coupled",
+    *,
+    ml=None,
+    inertia=None,
+    g=None,
+    ts=None,
+    Q=None,
+    R=None,
+    Q_diag=None,
+    R_diag=None,
+    feet: int = 2,
+    analyse: bool = True,
+) -> DesignTable:
+    """Design one case over many rows of parameters and weights at once (a gain sweep).
+
+    Every column is one value for all rows or one value per row; N, the number of
+    designs, is the longest column. The rows are solved together by the compiled Riccati
+    kernel, with no Python loop over them, each exactly as ``design`` would solve it alone.
+
+    Parameters
+    ----------
+    case : str
+        As in ``design``, for every row.
+    ml, inertia, g, ts : float or array_like [N], optional
+        m l (kg m), I (kg m²), g (m/s²) and the time step t_s (s); Table I by default.
+    Q_diag, R_diag : array_like [n] or [N, n], optional
+        Diagonals of the weights on the case's own state and inputs (default identity).
+    Q, R : array_like [n, n] or [N, n, n], optional
+        Full weights instead (a 1-D ``Q`` or ``R`` is a diagonal, as in ``design``).
+    feet : int
+        Number of collinear feet (cases ``sum``, ``independent``, ``coupled``).
+    analyse : bool
+        Also compute poles, stability and Eq. 5's structure per row (False: gains only,
+        which skips an eigen-decomposition per row).
+
+    Returns
+    -------
+    DesignTable
+        Columns, row i for design i: ``K`` [N, feet, feet + 2] on the common state
+        (u = -K x, N m per state unit), ``native_K``, ``stable`` [N], ``poles`` [N, n]
+        (complex), ``hidden``, ``structure`` (a dict of [N] arrays: ``P``, ``D``, ``I1``,
+        ``I2``, ``cross_coupling``, ``symmetric``, ``stability_margin``,
+        ``spectral_radius``) and ``errors`` (None, or why that row has no design; its
+        gains are then NaN).
+
+    Raises
+    ------
+    FootlabError
+        Columns of different lengths (naming them), or bad input in any row (naming the
+        column and the row).
+
+    >>> t = footlab.design_table("coupled", ts=[0.001, 0.002, 0.005])   # three time steps
+    >>> t.K.shape, t.stable.tolist()
+    ((3, 2, 4), [True, True, True])
+    >>> [round(float(x), 2) for x in t.structure["P"]]   # P of Eq. 9 at t_s = 1 ms first
+    [468.48, 467.82, 465.88]
+    >>> t = footlab.design_table(Q_diag=[[1, 1, 1, 1], [1, 1, 0, 0]], analyse=False)
+    >>> t.errors[1]
+    "case 'coupled': (A, Q) is not detectable: Q puts no weight on the mode at z = 1 (1·a_left), ..."
+    """
+    from footlab.sim.design import design_table as _table
+
+    return _table(
+        case,
+        ml=ml,
+        inertia=inertia,
+        g=g,
+        ts=ts,
+        Q=Q,
+        R=R,
+        Q_diag=Q_diag,
+        R_diag=R_diag,
+        feet=feet,
+        analyse=analyse,
+    )
 
 
 def simulate(

@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from pydantic import ValidationError
 
@@ -108,6 +108,19 @@ def _parser() -> argparse.ArgumentParser:
         "prints the JSON of POST /api/design/batch (no size limit here)",
     )
     d.add_argument(
+        "--table",
+        metavar="FILE",
+        help="design one case (--case, --feet) over the rows of a CSV file ('-' for stdin): a header of "
+        "columns from ml, inertia, g, ts, Q0..Q{n-1} and R0..R{m-1} (diagonals of Q and R), absent "
+        "columns at their defaults; prints the JSON of POST /api/design/table, or CSV with --format csv",
+    )
+    d.add_argument(
+        "--format",
+        choices=("json", "csv"),
+        default="json",
+        help="output of --table: json (default) or csv (one line per row: K, P, D, I1, I2, ..., error)",
+    )
+    d.add_argument(
         "--progress", action="store_true", help="progress bar on stderr even when it is not a terminal"
     )
     rep = sub.add_parser("reproduce", help="check the paper claim by claim; write figures and a report")
@@ -150,13 +163,102 @@ def _read_items(path: str) -> list:
     return items
 
 
-def _progress(done: int, total: int, out: TextIO) -> None:
-    width = 30
-    filled = width * done // max(total, 1)
-    out.write(f"\rdesigning [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
-    if done >= total:
-        out.write("\n")
-    out.flush()
+def _bar(total: int, show: bool):
+    """A tqdm progress bar on stderr (a no-op when not shown)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, disable=not show, file=sys.stderr, unit=" designs", desc="designing")
+
+
+_TABLE_PARAMS = ("ml", "inertia", "g", "ts")
+
+
+def _read_table(path: str, n: int, m: int) -> dict:
+    """The columns of a --table CSV file as ``design_table`` keyword arguments."""
+    import csv
+
+    import numpy as np
+
+    try:
+        text = sys.stdin.read() if path == "-" else Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read table file: {e}") from None
+    rows = [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]
+    if not rows:
+        raise InputError(f"{path}: empty; expected a CSV header such as ml,ts,Q0,Q1,Q2,Q3")
+    header = [h.strip() for h in rows[0]]
+    known = [*_TABLE_PARAMS, *(f"Q{i}" for i in range(n)), *(f"R{i}" for i in range(m))]
+    unknown = [h for h in header if h not in known]
+    if unknown or len(set(header)) < len(header):
+        what = f"unknown column {unknown[0]!r}" if unknown else "a column named twice"
+        raise InputError(f"{path}: {what}; the columns for this case are {', '.join(known)}")
+    values = np.empty((len(rows) - 1, len(header)))
+    for i, r in enumerate(rows[1:], 2):
+        if len(r) != len(header):
+            raise InputError(f"{path}: line {i} has {len(r)} fields, the header {len(header)}")
+        for j, cell in enumerate(r):
+            try:
+                values[i - 2, j] = float(cell)
+            except ValueError:
+                raise InputError(f"{path}: line {i}, column {header[j]}: not a number: {cell!r}") from None
+    col = {h: values[:, j] for j, h in enumerate(header)}
+    kwargs: dict[str, Any] = {k: col[k] for k in _TABLE_PARAMS if k in col}
+    for w, size in (("Q", n), ("R", m)):
+        given = [f"{w}{i}" for i in range(size) if f"{w}{i}" in col]
+        if given and len(given) < size:
+            raise InputError(f"{path}: give all of {w}0..{w}{size - 1} (the diagonal of {w}) or none")
+        if given:
+            kwargs[f"{w}_diag"] = np.column_stack([col[g] for g in given])
+    return kwargs
+
+
+def _table_csv(t) -> str:
+    """One CSV line per row of a ``DesignTable``: its gains, structure, stability and error
+    (empty cells where a row has no design, or cross_coupling where I1 = 0)."""
+    import csv
+    import io
+    import math
+
+    def cell(v) -> str:
+        if isinstance(v, bool):
+            return str(v).lower()
+        return "" if math.isnan(v) else repr(v)
+
+    K = t.K.reshape(len(t), -1).tolist()
+    names = [f"K{i}_{j}" for i in range(t.K.shape[1]) for j in range(t.K.shape[2])]
+    cols = {**(t.structure or {}), **({} if t.stable is None else {"stable": t.stable})}
+    cols = {k: v.tolist() for k, v in cols.items()}
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(["row", *names, *cols, "error"])
+    for i, error in enumerate(t.errors):
+        values = (
+            [""] * (len(names) + len(cols))
+            if error
+            else [*map(cell, K[i]), *(cell(c[i]) for c in cols.values())]
+        )
+        w.writerow([i, *values, error or ""])
+    return out.getvalue()
+
+
+def _design_table(args: argparse.Namespace) -> str:
+    from footlab.server.api import table_response  # FastAPI is slow to import; --help need not wait
+    from footlab.server.schemas import TABLE_FIELDS
+    from footlab.sim.design import design_table, weight_shapes
+
+    if set(_request(args)) - {"case", "feet"}:
+        raise InputError(
+            "--table takes parameters and weights from FILE; give only --case and --feet with it"
+        )
+    case, feet = args.case or "coupled", 2 if args.feet is None else args.feet
+    n, m = weight_shapes(case, feet)
+    kwargs = _read_table(args.table, n, m)
+    rows = len(next(iter(kwargs.values()))) if kwargs else 0
+    with _bar(rows, args.progress or sys.stderr.isatty()) as bar:
+        t = design_table(case, feet=feet, **kwargs, progress=lambda done, _: bar.update(done - bar.n))
+    if args.format == "csv":
+        return _table_csv(t)
+    return table_response(t, list(TABLE_FIELDS)).decode() + "\n"
 
 
 def _design(args: argparse.Namespace) -> dict:
@@ -171,12 +273,11 @@ def _design(args: argparse.Namespace) -> dict:
     if _request(args):
         raise InputError("--batch takes every request from FILE; give no other design flags with it")
     items = parse_items(_read_items(args.batch))
-    show = args.progress or sys.stderr.isatty()
     results: list[dict] = []
-    for start in range(0, len(items), CHUNK):
-        results += design_items(items[start : start + CHUNK])
-        if show:
-            _progress(len(results), len(items), sys.stderr)
+    with _bar(len(items), args.progress or sys.stderr.isatty()) as bar:
+        for start in range(0, len(items), CHUNK):
+            results += design_items(items[start : start + CHUNK])
+            bar.update(len(results) - bar.n)
     return {"results": results}
 
 
@@ -254,13 +355,21 @@ def main(argv: list[str] | None = None) -> int:
         out_dir = reproduce(args.out)
         print(f"footlab reproduce: wrote {out_dir / 'report.html'} and the figures beside it")
         return 0
+    if args.table is not None and args.batch is not None:
+        print("footlab design: error: give --batch or --table, not both", file=sys.stderr)
+        return 2
     try:
-        out = _design(args)
+        if args.table is not None:
+            text = _design_table(args)
+        else:
+            if args.format != "json":
+                raise InputError("--format csv is for --table")
+            text = json.dumps(finite(_design(args)), allow_nan=False) + "\n"
     except (InputError, FootlabError) as e:
         print(f"footlab design: error: {e}", file=sys.stderr)
         return 2
     try:
-        sys.stdout.write(json.dumps(finite(out), allow_nan=False) + "\n")
+        sys.stdout.write(text)
         sys.stdout.flush()
     except BrokenPipeError:  # `footlab design ... | head`: the reader left, not an error
         sys.stdout = open(os.devnull, "w")  # so the flush at exit does not raise again

@@ -22,7 +22,7 @@ map z = T x of the common state, so u = -K_n z = -(K_n T) x.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from functools import cache
 
@@ -386,6 +386,7 @@ def design_table(
     feet: int = 2,
     analyse: bool = True,
     threads: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> DesignTable:
     """Design one case over N rows of parameters and weights, as columns.
 
@@ -396,7 +397,8 @@ def design_table(
     input in any row (out of range, non-finite, non-symmetric or indefinite weights) raises
     ``FootlabError`` naming the row; a row LQR cannot solve gets its reason in ``errors``
     and NaN gains, and the others are answered. Each row's answer is the one ``design``
-    gives it alone (to the last bit, but for the analysis on a large stack: see tests).
+    gives it alone, to the last bit. ``progress(done, N)`` is called after each chunk of
+    ``TABLE_CHUNK`` rows (a progress bar).
     """
     nat = native(case, feet)
     n, m = len(nat.states), nat.mix.shape[1]
@@ -490,6 +492,8 @@ def design_table(
                     A, B = integrator_plant(*(x[solved] for x in p), np.eye(feet))
                 for f, col in analyse_columns(Kc[solved], A, B).items():
                     out[f][start + solved] = col
+        if progress is not None:
+            progress(rows.stop, N)
     if not analyse:
         return DesignTable(case, feet, common_states(feet), nat.states, K, Kn, errors)
     return DesignTable(

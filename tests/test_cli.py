@@ -94,6 +94,10 @@ def test_bad_flag_exits_2_with_a_message():
         (["design", "--Q", "[[1]]", "--Q-diag", "1,1,1,1"], ["Q or Q_diag"]),
         (["design", "--batch", "/nonexistent/batch.json"], ["cannot read batch file"]),
         (["design", "--batch", "-", "--case", "sum"], ["--batch", "no other design flags"]),
+        (["design", "--table", "/nonexistent/t.csv"], ["cannot read table file"]),
+        (["design", "--table", "-", "--batch", "-"], ["--batch or --table"]),
+        (["design", "--table", "-", "--ml", "3"], ["--table", "only --case and --feet"]),
+        (["design", "--format", "csv"], ["--format csv is for --table"]),
         (["serve", "--port", "99999"], ["--port", "0 to 65535"]),
         (["frobnicate"], ["invalid choice", "frobnicate"]),
     ],
@@ -179,3 +183,73 @@ def test_serve_answers_healthz():
             proc.kill()
             proc.wait(timeout=5)
         proc.stderr.close()
+
+
+# --- footlab design --table: CSV in, JSON or CSV out ----------------------------------------
+
+TABLE_CSV = "ml,ts,Q0,Q1,Q2,Q3,R0,R1\n34.29,0.001,1,1,1,1,1,1\n30,0.002,1,1,0,0,1,1\n40,0.005,1,1,10,10,2,2\n"
+
+
+def test_table_csv_round_trip_is_the_rest_table(tmp_path, client):
+    path = tmp_path / "sweep.csv"
+    path.write_text(TABLE_CSV)
+    r = footlab("design", "--table", str(path), "--progress")
+    assert r.returncode == 0, r.stderr
+    body = {
+        "params": {"ml": [34.29, 30, 40], "ts": [0.001, 0.002, 0.005]},
+        "Q_diag": [[1, 1, 1, 1], [1, 1, 0, 0], [1, 1, 10, 10]],
+        "R_diag": [[1, 1], [1, 1], [2, 2]],
+    }
+    assert json.loads(r.stdout) == client.post("/api/design/table", json=body).json()
+    assert "3/3" in r.stderr  # tqdm's bar
+
+
+def test_table_csv_out_has_a_line_per_row(capsys, client):
+    import csv
+    import io
+
+    import footlab.server.cli as cli
+
+    code, out, err = run_main_stdin(capsys, cli, TABLE_CSV, "design", "--table", "-", "--format", "csv")
+    assert code == 0, err
+    rows = list(csv.DictReader(io.StringIO(out)))
+    assert [r["row"] for r in rows] == ["0", "1", "2"]
+    one = client.post("/api/design", json={}).json()
+    assert [float(rows[0][f"K{i}_{j}"]) for i in range(2) for j in range(4)] == sum(one["K"], [])
+    assert float(rows[0]["I2"]) == one["structure"]["I2"] and rows[0]["stable"] == "true"
+    assert rows[1]["K0_0"] == "" and "not detectable" in rows[1]["error"]
+    assert rows[2]["error"] == "" and err == ""  # no bar when stderr is not a terminal
+
+
+def run_main_stdin(capsys, cli, text: str, *args: str):
+    import io
+
+    old = sys.stdin
+    sys.stdin = io.StringIO(text)
+    try:
+        return run_main(capsys, *args)
+    finally:
+        sys.stdin = old
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("", ["empty"]),
+        ("ml,x\n1,2\n", ["unknown column 'x'", "Q0, Q1, Q2, Q3"]),
+        ("ml,ml\n1,2\n", ["a column named twice"]),
+        ("ml,ts\n30,0.001\n31\n", ["line 3 has 1 fields"]),
+        ("ml,ts\n30,fast\n", ["line 2, column ts", "'fast'"]),
+        ("Q0,Q1\n1,1\n", ["Q0..Q3"]),
+        ("ml\n30\n-1\n", ["ml row 1", "> 0"]),
+        ("Q0,Q1,Q2,Q3\n1,1,1,-1\n", ["Q must be positive semidefinite"]),
+    ],
+)
+def test_bad_table_exits_2_with_a_message(capsys, text, words):
+    import footlab.server.cli as cli
+
+    code, out, err = run_main_stdin(capsys, cli, text, "design", "--table", "-")
+    assert code == 2 and out == "", (out, err)
+    assert "Traceback" not in err
+    for w in words:
+        assert w in err, f"{w!r} not in {err!r}"
