@@ -14,14 +14,12 @@ threads instead did not help).
 from __future__ import annotations
 
 import asyncio
-import json
 import weakref
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import anyio
 import numpy as np
-import orjson
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 
@@ -30,6 +28,7 @@ from footlab.server.schemas import (
     MAX_POINTS,
     MUJOCO_MAX_SECONDS,
     BatchOut,
+    DESIGN_FIELDS,
     BatchRequest,
     CasesOut,
     DesignOut,
@@ -44,7 +43,7 @@ from footlab.server.schemas import (
     SimulateOut,
     SimulateRequest,
     design_response,
-    finite,
+    dumps,
     parse_table,
 )
 from footlab.sim.checks import FootlabError
@@ -71,13 +70,11 @@ router = APIRouter(prefix="/api", responses=ERRORS)
 
 class FiniteJSONResponse(JSONResponse):
     """JSON with NaN/Infinity as null: a diverging user gain yields inf, which Starlette's
-    JSONResponse would refuse (a 500) and which no strict JSON parser reads."""
+    JSONResponse would refuse (a 500) and which no strict JSON parser reads. Written by
+    orjson (compiled; NaN and infinities as null in one pass, numpy arrays as they are)."""
 
     def render(self, content) -> bytes:
-        try:  # almost always all finite: one C-speed pass (a design: 24 us instead of 40)
-            return json.dumps(content, allow_nan=False, separators=(",", ":")).encode()
-        except ValueError:  # a NaN or an infinity somewhere: walk it to null them
-            return json.dumps(finite(content), allow_nan=False, separators=(",", ":")).encode()
+        return dumps(content)
 
 
 # What a numerical breakdown on extreme inputs raises. Anything else (a ValueError, a
@@ -113,12 +110,13 @@ def designs(reqs: list[DesignRequest]) -> list[Design | FootlabError]:
         return out
 
 
-def design_items(items: list[DesignRequest | InvalidItem]) -> list[dict]:
-    """Design response or ``{"error": ...}`` per item, in order, in one vectorised call."""
+def design_items(items: list[DesignRequest | InvalidItem], fields: list[str] | None = None) -> list[dict]:
+    """Design response (only ``fields``, default all) or ``{"error": ...}`` per item, in order,
+    in one vectorised call."""
     ok = [i for i, it in enumerate(items) if isinstance(it, DesignRequest)]
     out: list[dict] = [{"error": it.message} if isinstance(it, InvalidItem) else {} for it in items]
     for i, d in zip(ok, designs([items[i] for i in ok]), strict=True):
-        out[i] = {"error": str(d)} if isinstance(d, FootlabError) else design_response(d)
+        out[i] = {"error": str(d)} if isinstance(d, FootlabError) else design_response(d, fields)
     return out
 
 
@@ -273,11 +271,13 @@ async def design(req: DesignRequest):
     "/design/batch",
     summary=f"Design up to {MAX_BATCH} gains in one vectorised call",
     description=f'Results come back in order; a bad item gives `{{"error": ...}}` in its place and '
-    f"does not fail the others. At most {MAX_BATCH} items per request (more: HTTP 413).",
+    f"does not fail the others. `fields` picks the keys of each design (default all: "
+    f"{', '.join(DESIGN_FIELDS)}). At most {MAX_BATCH} items per request (more: HTTP 413). For many "
+    "designs of one case, `/api/design/table` is faster.",
     response_model=BatchOut,
 )
 def design_many(req: BatchRequest):
-    return FiniteJSONResponse({"results": design_items(req.items)})
+    return FiniteJSONResponse({"results": design_items(req.items, req.fields)})
 
 
 @router.post(
@@ -313,7 +313,7 @@ def simulate_(req: SimulateRequest):
 
 
 def _nulled(a: np.ndarray, bad: list[int]):
-    """A column for orjson: the array itself, or (if some rows have no design) a list with
+    """A column for ``dumps``: the array itself, or (if some rows have no design) a list with
     null in those rows."""
     if not bad:
         return a
@@ -346,7 +346,7 @@ def table_response(t: DesignTable, fields: list[str]) -> bytes:
     if "structure" in fields:
         out["structure"] = {k: _nulled(v, bad) for k, v in t.structure.items()}
     out["errors"] = t.errors
-    return orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)
+    return dumps(out)
 
 
 def _table(body: bytes) -> bytes:

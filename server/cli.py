@@ -20,7 +20,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from footlab.server.schemas import DesignRequest, design_response, finite, parse_items, validation_message
+from footlab.server.schemas import DesignRequest, design_response, dumps, parse_items, validation_message
 from footlab.sim.checks import FootlabError
 from footlab.sim.design import CASES, MAX_FEET, prepare
 
@@ -364,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             if args.format != "json":
                 raise InputError("--format csv is for --table")
-            text = json.dumps(finite(_design(args)), allow_nan=False) + "\n"
+            text = dumps(_design(args)).decode() + "\n"
     except (InputError, FootlabError) as e:
         print(f"footlab design: error: {e}", file=sys.stderr)
         return 2

@@ -9,11 +9,12 @@ are the ones users see. Responses are plain dicts built from ``sim`` dataclasses
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 import msgspec
+import numpy as np
+import orjson
 
 from pydantic import (
     AfterValidator,
@@ -141,9 +142,15 @@ def _at_most_max_batch(items: Any) -> Any:
     return items
 
 
+DESIGN_FIELDS = ("case", "feet", "params", "states", "K", "native", "poles", "hidden", "stable", "structure")
+
+
 class BatchRequest(_Strict):
     items: Annotated[list[BatchItem], BeforeValidator(_at_most_max_batch)] = Field(
         description=f"at most {MAX_BATCH} design requests"
+    )
+    fields: list[Literal[DESIGN_FIELDS]] | None = Field(  # type: ignore[valid-type]
+        None, description="keys of each design in the results (default: all)"
     )
 
 
@@ -277,8 +284,10 @@ class SimulateOut(BaseModel):
     series: dict[str, list[Float]] = Field(description="t, theta, tau_left, ..., decimated to max_points")
 
 
-def design_response(d: Design) -> dict:
-    """The JSON of POST /api/design for one ``sim.design.Design``."""
+def design_response(d: Design, fields: list[str] | None = None) -> dict:
+    """The JSON of POST /api/design for one ``sim.design.Design`` (only ``fields``, if given)."""
+    if fields is not None:
+        return {k: v for k, v in design_response(d).items() if k in fields}
     s = d.structure
     return {
         "case": d.case,
@@ -308,15 +317,18 @@ def design_response(d: Design) -> dict:
     }
 
 
-def finite(obj: Any) -> Any:
-    """``obj`` with every non-finite float replaced by None: JSON has no NaN or Infinity."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite(v) for v in obj]
-    return obj
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):  # not C-contiguous: orjson takes only those as they are
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
+def dumps(obj: Any) -> bytes:
+    """Compact JSON by orjson: every non-finite float as null (JSON has no NaN or Infinity),
+    numpy arrays and scalars as numbers, non-ASCII text as UTF-8."""
+    return orjson.dumps(obj, default=_plain, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def _where(loc: tuple) -> str:
