@@ -165,10 +165,27 @@ def check_weight_stack(
                 f"{name} diagonal must have length {n}{_ctx(context)}; got shape {value.shape[1:]}"
             )
         errors: list[str | None] = [None] * N
-        for k in np.flatnonzero(~np.isfinite(value).all(axis=1)):
+        finite = np.isfinite(value).all(axis=1)
+        for k in np.flatnonzero(~finite):
             errors[k] = f"{name} diagonal must be finite; got {value[k].tolist()}"
         full = np.zeros((N, n, n))
         full[:, np.arange(n), np.arange(n)] = value
+        # A diagonal is symmetric, and its smallest eigenvalue is its smallest entry: LAPACK's
+        # eigvalsh returns exactly that (the tridiagonal form of a diagonal is itself) unless
+        # it rescales the matrix, which it does for largest entries beyond ~1e±146. Only the
+        # rows that fail the definiteness test, or that LAPACK would rescale, go through
+        # check_matrix_stack, so that every decision and message is the scalar checker's.
+        amax = np.abs(value).max(axis=1, initial=0.0)
+        lo = value.min(axis=1, initial=np.inf)
+        scale = np.maximum(1.0, amax)
+        fails = (lo <= 1e-14 * scale) if pd else (lo < -1e-12 * scale)
+        slow = finite & (fails | ((amax != 0) & ((amax < 1e-140) | (amax > 1e140))))
+        if slow.any():
+            rows = np.flatnonzero(slow)
+            full[rows], more = check_matrix_stack(name, full[rows], psd=not pd, pd=pd)
+            for k, e in zip(rows, more):
+                errors[k] = e
+        return full, errors
     else:
         if value.shape[1:] != (n, n):
             raise FootlabError(

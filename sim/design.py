@@ -364,9 +364,9 @@ def _rows(name: str, value, item_ndim: int) -> np.ndarray:
 
 def _refuse(name: str, errors: list[str | None], rows: int) -> None:
     """Raise ``FootlabError`` for the first bad row of a column, naming how many are bad."""
-    bad = [k for k, e in enumerate(errors) if e]
-    if not bad:
+    if not any(errors):
         return
+    bad = [k for k, e in enumerate(errors) if e]
     first = errors[bad[0]] if rows == 1 else f"{name} row {bad[0]}: {errors[bad[0]]}"
     more = f" ({len(bad) - 1} more row{'s' * (len(bad) > 2)} of {name} invalid too)" if len(bad) > 1 else ""
     raise FootlabError(first + more)

@@ -129,3 +129,16 @@ def test_messages_are_the_scalar_checkers_on_known_cases():
         "Q must be finite; Q[0][0] = nan",
         "Q must be positive semidefinite; its smallest eigenvalue is -1",
     ]
+
+
+@pytest.mark.parametrize("pd", [False, True])
+def test_diagonals_over_every_decade_agree_with_check_weight(pd):
+    # The stack takes the smallest entry of a diagonal for its smallest eigenvalue, except
+    # where LAPACK rescales: the decisions and messages must still be the scalar checker's.
+    rng = np.random.default_rng(5)
+    d = rng.choice([-1.0, 1.0], (3000, 3)) * 10.0 ** rng.uniform(-320, 308, (3000, 3))
+    d[rng.random((3000, 3)) < 0.1] = 0.0
+    d[:1000] = 10.0 ** rng.uniform(-12, 12, (1000, 3))  # a third positive definite
+    out, errors = check_weight_stack("Q", d, 3, diagonal=True, pd=pd)
+    assert_agree(out, errors, [scalar(check_weight, "Q", x, 3, pd=pd) for x in d])
+    assert sum(e is None for e in errors) > 100 and sum(e is not None for e in errors) > 100
