@@ -44,9 +44,10 @@ from footlab.server.schemas import (
     SimulateRequest,
     design_response,
     dumps,
+    group_responses,
     parse_table,
 )
-from footlab.sim.checks import FootlabError
+from footlab.sim.checks import DesignError, FootlabError
 from footlab.sim.design import (
     ANY_FEET,
     CASES,
@@ -54,6 +55,7 @@ from footlab.sim.design import (
     Design,
     DesignTable,
     design_batch,
+    design_groups,
     design_table,
     from_gains,
     native,
@@ -110,13 +112,31 @@ def designs(reqs: list[DesignRequest]) -> list[Design | FootlabError]:
         return out
 
 
+def design_answers(reqs: list[DesignRequest], fields: list[str] | None = None) -> list[dict | FootlabError]:
+    """The ``design_response`` of each request (only ``fields``, if given) or the
+    ``FootlabError`` it raised, in order: ``designs`` without a ``Design`` object per item,
+    the answers built from the solved columns (``schemas.group_responses``)."""
+    try:
+        with numerics("design"):
+            failed, groups = design_groups([r.to_sim() for r in reqs])
+            out: list = list(failed)
+            for g in groups:
+                for i, a in zip(g.rows, group_responses(g, fields), strict=True):
+                    out[i] = DesignError(a) if isinstance(a, str) else a
+            return out
+    except FootlabError as e:  # one item broke the vectorised solve: isolate it
+        if len(reqs) == 1:
+            return [e]
+        return [a for r in reqs for a in design_answers([r], fields)]
+
+
 def design_items(items: list[DesignRequest | InvalidItem], fields: list[str] | None = None) -> list[dict]:
     """Design response (only ``fields``, default all) or ``{"error": ...}`` per item, in order,
     in one vectorised call."""
     ok = [i for i, it in enumerate(items) if isinstance(it, DesignRequest)]
     out: list[dict] = [{"error": it.message} if isinstance(it, InvalidItem) else {} for it in items]
-    for i, d in zip(ok, designs([items[i] for i in ok]), strict=True):
-        out[i] = {"error": str(d)} if isinstance(d, FootlabError) else design_response(d, fields)
+    for i, a in zip(ok, design_answers([items[i] for i in ok], fields), strict=True):
+        out[i] = {"error": str(a)} if isinstance(a, FootlabError) else a
     return out
 
 

@@ -31,7 +31,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from footlab.sim.checks import FootlabError
-from footlab.sim.design import CASES, Design
+from footlab.sim.design import CASES, STRUCTURE_FIELDS, BatchGroup, Design
 from footlab.sim.linear_sim import MAX_STEPS, Push
 from footlab.sim.mujoco_sim import SCENARIOS, Scenario
 from footlab.sim.params import BalanceParams
@@ -315,6 +315,48 @@ def design_response(d: Design, fields: list[str] | None = None) -> dict:
             "spectral_radius": s.spectral_radius,
         },
     }
+
+
+def group_responses(g: BatchGroup, fields: list[str] | None = None) -> list[dict | str]:
+    """``design_response`` of every row of a ``sim.design.BatchGroup`` (only ``fields``, if
+    given), or the reason of a row LQR could not solve. Built from whole columns (one
+    ``tolist`` each), the same dicts to the bit as ``design_response(g.design(j))``."""
+    t = g.table
+    K, Kn = t.K.tolist(), t.native_K.tolist()
+    Q = [None] * len(t) if g.Q is None else g.Q.tolist()
+    R = [None] * len(t) if g.R is None else g.R.tolist()
+    poles = np.stack([t.poles.real, t.poles.imag], axis=-1).tolist()
+    hidden, stable = t.hidden.tolist(), t.stable.tolist()
+    st = {k: t.structure[k].tolist() for k in STRUCTURE_FIELDS}
+    cc = [None if c != c else c for c in st["cross_coupling"]]  # NaN: I1 = 0
+    out: list[dict | str] = []
+    for j, p in enumerate(g.params):
+        if t.errors[j]:
+            out.append(t.errors[j])
+            continue
+        d = {
+            "case": t.case,
+            "feet": t.feet,
+            "params": p.to_dict(),
+            "states": t.states,
+            "K": K[j],
+            "native": {"states": t.native_states, "K": Kn[j], "Q": Q[j], "R": R[j]},
+            "poles": poles[j],
+            "hidden": hidden[j],
+            "stable": stable[j],
+            "structure": {
+                "P": st["P"][j],
+                "D": st["D"][j],
+                "I1": st["I1"][j],
+                "I2": st["I2"][j],
+                "cross_coupling": cc[j],
+                "symmetric": st["symmetric"][j],
+                "stability_margin": st["stability_margin"][j],
+                "spectral_radius": st["spectral_radius"][j],
+            },
+        }
+        out.append(d if fields is None else {k: v for k, v in d.items() if k in fields})
+    return out
 
 
 def _plain(obj: Any) -> Any:

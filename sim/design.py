@@ -41,7 +41,7 @@ from footlab.sim.lqr import dlqr_batch
 from footlab.sim.lqr import prepare as prepare_solver
 from footlab.sim.model import common_states, integrator_plant, plant
 from footlab.sim.params import BalanceParams
-from footlab.sim.structure import Structure, analyse, analyse_batch, analyse_columns
+from footlab.sim.structure import Structure, analyse, analyse_columns
 
 K_ROBOT = np.array([[468.0, 1.0, 0.001, -0.998], [468.0, 1.0, -0.998, 0.001]])  # Eq. 10
 K_PAPER = np.array([[468.0, 185.0, 0.001, -0.998], [468.0, 185.0, -0.998, 0.001]])  # Eq. 9
@@ -245,29 +245,64 @@ def _r_context(case: str, feet: int) -> str:
     return f"for case {case!r} ({m} input{'s' * (m > 1)})"
 
 
-def design_batch(requests: list[dict]) -> list[Design | FootlabError]:
-    """Design many requests (dicts of ``design``'s arguments) in as few vectorised solves as
-    possible: requests are grouped by (case, feet), the weights of a group are checked as
-    stacks (``sim.checks.check_weights``) and each group is one ``dlqr_batch``.
+@dataclass(frozen=True)
+class BatchGroup:
+    """The requests of one (case, feet) that passed their checks, solved as one table."""
 
-    Returns, in order, a ``Design`` or the ``FootlabError`` that request raised (the one
-    ``check_request`` would raise for it alone); one bad request does not fail the others.
-    """
-    out: list[Design | FootlabError | None] = [None] * len(requests)
-    groups: dict[tuple[str, int], list[tuple[int, tuple]]] = {}
+    rows: list[int]  # index of each table row in the requests
+    params: list[BalanceParams]
+    Q: np.ndarray | None  # checked native weights [rows, n, n] (None for fixed gains)
+    R: np.ndarray | None
+    table: DesignTable
+
+    def design(self, j: int) -> Design | DesignError:
+        """Row j as a ``Design`` (or the ``DesignError`` of a row LQR could not solve)."""
+        t = self.table
+        if t.errors[j]:
+            return DesignError(t.errors[j])
+        c = t.structure
+        cc = float(c["cross_coupling"][j])
+        s = Structure(
+            P=float(c["P"][j]),
+            D=float(c["D"][j]),
+            I1=float(c["I1"][j]),
+            I2=float(c["I2"][j]),
+            cross_coupling=None if cc != cc else cc,
+            symmetric=bool(c["symmetric"][j]),
+            poles=t.poles[j],
+            hidden=t.hidden[j],
+            stability_margin=float(c["stability_margin"][j]),
+            spectral_radius=float(c["spectral_radius"][j]),
+            stable=bool(t.stable[j]),
+        )
+        Q = None if self.Q is None else self.Q[j]
+        R = None if self.R is None else self.R[j]
+        return Design(
+            t.case, self.params[j], t.feet, t.states, t.K[j], t.native_states, t.native_K[j], Q, R, s
+        )
+
+
+def design_groups(requests: list[dict]) -> tuple[list[FootlabError | None], list[BatchGroup]]:
+    """``design_batch``'s work, as columns: per request the ``FootlabError`` its checks raised
+    (or None), and per (case, feet) one ``BatchGroup`` of the others, checked as stacks
+    (``sim.checks.check_weights``) and solved as one table."""
+    failed: list[FootlabError | None] = [None] * len(requests)
+    grouped: dict[tuple[str, int], list[tuple[int, tuple]]] = {}
     for i, req in enumerate(requests):
         try:
             parts = _request_parts(**req)
         except FootlabError as e:
-            out[i] = e
+            failed[i] = e
             continue
         except TypeError as e:  # unknown parameter names
-            out[i] = FootlabError(
+            failed[i] = FootlabError(
                 str(e).replace(".__init__()", "").replace("_request_parts()", "check_request()")
             )
             continue
-        groups.setdefault((parts[0], parts[2]), []).append((i, parts))
-    for (case, feet), items in groups.items():
+        grouped.setdefault((parts[0], parts[2]), []).append((i, parts))
+    groups = []
+    for (case, feet), items in grouped.items():
+        Qs = Rs = None
         if case != "robot":
             n, m = weight_shapes(case, feet)
             Qs, q_err = check_weights("Q", [c[3] for _, c in items], n, context=_q_context(case, feet))
@@ -277,31 +312,33 @@ def design_batch(requests: list[dict]) -> list[Design | FootlabError]:
             keep = []
             for j, (i, _) in enumerate(items):
                 if q_err[j] or r_err[j]:
-                    out[i] = FootlabError(q_err[j] or r_err[j])
+                    failed[i] = FootlabError(q_err[j] or r_err[j])
                 else:
                     keep.append(j)
-            items = [items[j] for j in keep]
-            Qs, Rs = Qs[keep], Rs[keep]
+            if len(keep) < len(items):
+                items, Qs, Rs = [items[j] for j in keep], Qs[keep], Rs[keep]
         if not items:
             continue
         ps = [c[1] for _, c in items]
         cols = [np.array([getattr(p, f) for p in ps]) for f in ("ml", "inertia", "g", "ts")]
-        Q = None if case == "robot" else Qs
-        R = None if case == "robot" else Rs
-        K, Kn, errors = design_arrays(case, *cols, Q=Q, R=R, feet=feet)
-        nat = native(case, feet)
-        states = common_states(feet)
-        solved = [j for j, e in enumerate(errors) if not e]
-        with np.errstate(all="ignore"):
-            A, B = integrator_plant(*(c[solved] for c in cols), np.eye(feet))  # = plant(p, feet) each
-        structures = dict(zip(solved, analyse_batch(K[solved], A, B)))
-        for j, (i, (_, p, _, _, _)) in enumerate(items):
-            if errors[j]:
-                out[i] = DesignError(f"case {case!r}: {errors[j]}")
-                continue
-            Qm = None if case == "robot" else Qs[j]
-            Rm = None if case == "robot" else Rs[j]
-            out[i] = Design(case, p, feet, states, K[j], nat.states, Kn[j], Qm, Rm, structures[j])
+        table = _solve_rows(case, feet, len(items), cols, Qs, Rs)
+        groups.append(BatchGroup([i for i, _ in items], ps, Qs, Rs, table))
+    return failed, groups
+
+
+def design_batch(requests: list[dict]) -> list[Design | FootlabError]:
+    """Design many requests (dicts of ``design``'s arguments) in as few vectorised solves as
+    possible: requests are grouped by (case, feet), the weights of a group are checked as
+    stacks and each group is one table (``design_groups``).
+
+    Returns, in order, a ``Design`` or the ``FootlabError`` that request raised (the one
+    ``check_request`` would raise for it alone); one bad request does not fail the others.
+    """
+    failed, groups = design_groups(requests)
+    out: list[Design | FootlabError | None] = list(failed)
+    for g in groups:
+        for j, i in enumerate(g.rows):
+            out[i] = g.design(j)
     return out  # type: ignore[return-value]
 
 
@@ -458,6 +495,15 @@ def design_table(
             _refuse(form, errs, len(stack))
             checked[w] = stack
         Qs, Rs = checked["Q"], checked["R"]
+    p = [cols[k] for k in ("ml", "inertia", "g", "ts")]
+    return _solve_rows(case, feet, N, p, Qs, Rs, analyse=analyse, threads=threads, progress=progress)
+
+
+def _solve_rows(case, feet, N, p, Qs, Rs, *, analyse=True, threads=None, progress=None) -> DesignTable:
+    """The ``DesignTable`` of N checked rows: p = [ml, inertia, g, ts] arrays and weight
+    stacks Qs, Rs (None for fixed gains), each of 1 row (for all) or N, in chunks."""
+    nat = native(case, feet)
+    n, m = len(nat.states), nat.mix.shape[1]
     K = np.full((N, feet, feet + 2), np.nan)
     Kn = np.full((N, m, n), np.nan)
     errors: list[str | None] = [None] * N
@@ -474,22 +520,23 @@ def design_table(
         def take(a, c=c, rows=rows):  # this chunk of a column of 1 or N rows
             return np.broadcast_to(a, (c, *a.shape[1:])) if len(a) == 1 else a[rows]
 
-        p = [take(cols[k]) for k in ("ml", "inertia", "g", "ts")]
+        pc = [take(x) for x in p]
         Kc, Knc, errs = design_arrays(
             case,
-            *p,
+            *pc,
             Q=None if Qs is None else take(Qs),
             R=None if Rs is None else take(Rs),
             feet=feet,
             threads=threads,
         )
         K[rows], Kn[rows] = Kc, Knc
-        errors[rows] = [f"case {case!r}: {e}" if e else None for e in errs]
+        if any(errs):
+            errors[rows] = [f"case {case!r}: {e}" if e else None for e in errs]
         if analyse:
-            solved = np.flatnonzero([not e for e in errs])
+            solved = np.flatnonzero([not e for e in errs]) if any(errs) else np.arange(c)
             if solved.size:
                 with np.errstate(all="ignore"):
-                    A, B = integrator_plant(*(x[solved] for x in p), np.eye(feet))
+                    A, B = integrator_plant(*(x[solved] for x in pc), np.eye(feet))
                 for f, col in analyse_columns(Kc[solved], A, B).items():
                     out[f][start + solved] = col
         if progress is not None:
