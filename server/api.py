@@ -169,8 +169,9 @@ class Coalescer:
         self.pending: list[tuple[DesignRequest, asyncio.Future]] = []
         self.task: asyncio.Task | None = None
 
-    async def design(self, req: DesignRequest) -> Design:
-        """The ``Design`` of ``req``; raises ``FootlabError`` (-> 422) as ``design_one``."""
+    async def design(self, req: DesignRequest) -> bytes:
+        """The JSON of ``design_response(design_one(req))``, rendered in the worker thread;
+        raises the ``FootlabError`` (-> 422) that ``design_one`` would."""
         loop = asyncio.get_running_loop()
         future = loop.create_future()
         self.pending.append((req, future))
@@ -190,7 +191,7 @@ class Coalescer:
                 if not lot:
                     continue
                 try:
-                    results = await anyio.to_thread.run_sync(designs, [r for r, _ in lot])
+                    results = await anyio.to_thread.run_sync(rendered, [r for r, _ in lot])
                 except Exception as e:  # a bug, not bad input: each waiter answers 500
                     for _, f in lot:
                         if not f.done():
@@ -204,6 +205,11 @@ class Coalescer:
             for _, f in lot + self.pending:  # still waiting only if this task was cancelled
                 f.cancel()
             self.pending.clear()
+
+
+def rendered(reqs: list[DesignRequest]) -> list[bytes | FootlabError]:
+    """Per request the JSON of its design response, or its ``FootlabError``."""
+    return [a if isinstance(a, FootlabError) else dumps(a) for a in design_answers(reqs)]
 
 
 _coalescers: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, Coalescer] = weakref.WeakKeyDictionary()
@@ -283,8 +289,8 @@ def cases() -> dict:
 
 @router.post("/design", summary="Design the gains of one case", response_model=DesignOut)
 async def design(req: DesignRequest):
-    # async: validation and rendering on the loop, the numerics coalesced in a worker thread.
-    return FiniteJSONResponse(design_response(await coalescer().design(req)))
+    # async: validation on the loop; the numerics and the JSON coalesced in a worker thread.
+    return Response(await coalescer().design(req), media_type="application/json")
 
 
 @router.post(

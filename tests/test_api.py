@@ -522,3 +522,38 @@ def test_cors_is_closed_by_default_and_opens_only_to_listed_origins(client, monk
         assert ok.headers["access-control-allow-origin"] == "https://demo.example"
         bad = c.options("/api/design", headers=pre)
         assert "access-control-allow-origin" not in bad.headers
+
+
+@pytest.mark.parametrize(
+    "failure, status",
+    [
+        (np.linalg.LinAlgError("SVD did not converge"), 422),
+        (OverflowError("math range error"), 422),
+        (ValueError("too many values to unpack"), 500),
+        (TypeError("bad operand"), 500),
+    ],
+)
+def test_only_numerical_failures_are_422_anything_else_a_counted_500(monkeypatch, failure, status):
+    import footlab.server.api as api
+
+    def broken(*args, **kwargs):
+        raise failure
+
+    app = create_app()
+    with TestClient(app, raise_server_exceptions=False) as c:
+        monkeypatch.setattr(api, "design_groups", broken)
+        r = c.post("/api/design/batch", json={"items": [{}]})
+        monkeypatch.setattr(api, "design_table", broken)
+        t = c.post("/api/design/table", json={})
+        monkeypatch.setattr(api, "simulate", broken)
+        s = c.post("/api/simulate", json={"K": K_PAPER.tolist()})
+    name = type(failure).__name__
+    if status == 422:  # bad input: a batch answers it in the item's place
+        assert r.status_code == 200 and f"failed numerically ({name}" in r.json()["results"][0]["error"]
+    for resp in (t, s) if status == 422 else (r, t, s):
+        assert resp.status_code == status, resp.text
+        if status == 422:
+            assert f"failed numerically ({name}" in resp.json()["detail"]
+        else:
+            assert f"internal error ({name})" in resp.json()["detail"]
+    assert app.state.unexpected_errors == (3 if status == 500 else 0)

@@ -13,7 +13,7 @@ import pytest
 import footlab.server.api as api
 from footlab.server.app import create_app
 
-ORIGINAL_DESIGN_BATCH = api.design_batch
+ORIGINAL_DESIGN_GROUPS = api.design_groups
 
 
 def _bodies() -> list[dict]:
@@ -52,9 +52,9 @@ def batch_sizes(monkeypatch):
 
     def recording(requests):
         sizes.append(len(requests))
-        return ORIGINAL_DESIGN_BATCH(requests)
+        return ORIGINAL_DESIGN_GROUPS(requests)
 
-    monkeypatch.setattr(api, "design_batch", recording)
+    monkeypatch.setattr(api, "design_groups", recording)
     return sizes
 
 
@@ -86,9 +86,9 @@ def test_designs_run_in_a_worker_thread_not_on_the_event_loop(monkeypatch):
 
     def recording(requests):
         threads.add(threading.get_ident())
-        return ORIGINAL_DESIGN_BATCH(requests)
+        return ORIGINAL_DESIGN_GROUPS(requests)
 
-    monkeypatch.setattr(api, "design_batch", recording)
+    monkeypatch.setattr(api, "design_groups", recording)
 
     async def scenario():
         async with _client(create_app()) as c:
@@ -111,7 +111,7 @@ def test_a_bug_in_the_numerics_is_a_500_for_its_lot_and_the_queue_goes_on(monkey
             transport=httpx.ASGITransport(app=app, raise_app_exceptions=False), base_url="http://test"
         ) as c:
             with monkeypatch.context() as m:
-                m.setattr(api, "design_batch", broken)
+                m.setattr(api, "design_groups", broken)
                 failed = await asyncio.gather(*(c.post("/api/design", json={}) for _ in range(3)))
             after = await c.post("/api/design", json={})
         return failed, after
@@ -136,5 +136,33 @@ def test_a_cancelled_waiter_does_not_hold_up_the_others():
 
     (d0, d1, d2), c = asyncio.run(scenario())
     assert isinstance(d1, asyncio.CancelledError)
-    assert d0.K.tolist() == d2.K.tolist() == api.design_one(req).K.tolist()
+    assert d0 == d2 == api.dumps(api.design_response(api.design_one(req)))
     assert c.task is None and not c.pending, "the queue must be idle once every waiter is answered"
+
+
+def test_answers_are_byte_for_byte_those_of_design_one():
+    # The route renders in the worker thread from the solved columns; each answer must be
+    # exactly the JSON of design_response(design_one(request)), and each refusal its message.
+    from pydantic import ValidationError
+
+    app = create_app()
+    bodies = _bodies()
+
+    async def scenario():
+        async with _client(app) as c:
+            return await asyncio.gather(*(c.post("/api/design", json=b) for b in bodies))
+
+    for body, r in zip(bodies, asyncio.run(scenario()), strict=True):
+        try:
+            req = api.DesignRequest.model_validate(body)
+        except ValidationError:
+            assert r.status_code == 422
+            continue
+        try:
+            want = api.dumps(api.design_response(api.design_one(req)))
+        except api.FootlabError as e:
+            assert (r.status_code, r.json()["detail"]) == (422, str(e)), body
+            continue
+        assert (r.status_code, r.content) == (200, want), body
+        assert r.headers["content-type"] == "application/json"
+    assert app.state.unexpected_errors == 0

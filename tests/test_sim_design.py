@@ -169,3 +169,33 @@ def test_a_batch_analyses_each_design_as_it_would_alone():
         np.testing.assert_array_equal(s.poles, t.poles)
         np.testing.assert_array_equal(s.hidden, t.hidden)
     assert design_batch(reqs[:2])[0].structure.hidden.sum() == 1  # case 1's a_left - a_right
+
+
+EXTREME = st.one_of(
+    st.floats(min_value=5e-324, max_value=1.7e308, allow_nan=False, allow_infinity=False),
+    st.sampled_from([5e-324, 1e-310, 1e-300, 1e-150, 1e-12, 1e12, 1e150, 1e300, 1.7e308]),
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    case=st.sampled_from(["coupled", "sum", "difference", "independent", "alternate"]),
+    params=st.dictionaries(st.sampled_from(["ml", "inertia", "g", "ts"]), EXTREME, max_size=4),
+    q=st.lists(EXTREME | st.just(0.0), min_size=4, max_size=4),
+    r=st.lists(EXTREME, min_size=2, max_size=2),
+)
+def test_extreme_inputs_raise_only_footlab_errors(case, params, q, r):
+    # Issue 14: inertia = 1e-310 raised numpy's LinAlgError. Whatever the floats, a design
+    # is answered or refused with a FootlabError, never anything else, and an answer is
+    # a finite gain.
+    n, m = weight_shapes(case)
+    try:
+        d = design(case, BalanceParams(**params) if params.get("ts", 0) <= 0.1 else None, Q=q[:n], R=r[:m])
+    except FootlabError:
+        return
+    assert np.isfinite(d.K).all(), d.K
+
+
+def test_a_plant_that_overflows_is_refused_with_a_reason():
+    with pytest.raises(DesignError, match="not finite in double precision"):
+        design(params=BalanceParams(inertia=1e-310))
