@@ -22,6 +22,8 @@ import anyio
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
+from pydantic import ValidationError
+from starlette.routing import Route
 
 from footlab.server.schemas import (
     MAX_BATCH,
@@ -287,10 +289,67 @@ def cases() -> dict:
     return {"cases": out, "max_feet": MAX_FEET}
 
 
+class FastDesign:
+    """POST /api/design without FastAPI's request handling, for the requests that need none.
+
+    The route clients call many times a second costs what the framework does per request
+    more than its numerics. A JSON body that ``DesignRequest.model_validate_json`` (parse
+    and checks in one compiled call) accepts is answered here: coalesced, solved and
+    rendered in the worker thread, sent as is. Anything else (another content type, a body
+    that fails validation, a coalesced error) goes to the FastAPI route below, with the
+    body replayed, so every validation error is word for word what that route answers.
+    What the coalescer raises goes to the app's handlers as the route's would: a
+    ``FootlabError`` is a 422, anything else a counted 500.
+    """
+
+    def __init__(self, route) -> None:
+        self.route = route  # the FastAPI route of POST /api/design (documentation, errors)
+
+    async def __call__(self, scope, receive, send) -> None:
+        chunks = []
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunks.append(message.get("body", b""))
+            if not message.get("more_body", False):
+                break
+        body = b"".join(chunks)
+        req = None
+        if (b"content-type", b"application/json") in scope["headers"]:
+            try:
+                req = DesignRequest.model_validate_json(body)
+            except ValidationError:
+                pass
+        if req is not None:
+            # a FootlabError goes to the app's handler, as it would from the route: a 422
+            answer = await coalescer().design(req)
+            headers = [(b"content-length", str(len(answer)).encode()), (b"content-type", b"application/json")]
+            await send({"type": "http.response.start", "status": 200, "headers": headers})
+            await send({"type": "http.response.body", "body": answer})
+            return
+        replayed = False
+
+        async def replay():
+            nonlocal replayed
+            if replayed:
+                return await receive()
+            replayed = True
+            return {"type": "http.request", "body": body, "more_body": False}
+
+        await self.route.handle(scope, replay, send)
+
+
 @router.post("/design", summary="Design the gains of one case", response_model=DesignOut)
 async def design(req: DesignRequest):
     # async: validation on the loop; the numerics and the JSON coalesced in a worker thread.
     return Response(await coalescer().design(req), media_type="application/json")
+
+
+# Matched first (a route is found in the order added): the lean path of FastDesign.
+router.routes.insert(
+    0, Route("/api/design", FastDesign(router.routes[-1]), methods=["POST"], include_in_schema=False)
+)
 
 
 @router.post(

@@ -166,3 +166,34 @@ def test_answers_are_byte_for_byte_those_of_design_one():
         assert (r.status_code, r.content) == (200, want), body
         assert r.headers["content-type"] == "application/json"
     assert app.state.unexpected_errors == 0
+
+
+def test_the_lean_path_takes_valid_json_and_leaves_the_rest_to_the_route(batch_sizes):
+    # FastDesign answers what DesignRequest.model_validate_json accepts; a design error is
+    # solved once and answered by the app's handler; everything else goes to the FastAPI
+    # route with the body replayed (its errors, its content-type rules).
+    app = create_app()
+
+    async def scenario():
+        async with _client(app) as c:
+            ok = await c.post("/api/design", json={"case": "sum"})
+            bad = await c.post("/api/design", json={"case": "nope"})
+            n_solves = len(batch_sizes)
+            invalid = await c.post("/api/design", json={"feet": "2"})
+            plain = await c.post("/api/design", content=b"{}", headers={"content-type": "text/plain"})
+            utf16 = await c.post(
+                "/api/design",
+                content='{"case": "sum"}'.encode("utf-16"),
+                headers={"content-type": "application/json"},
+            )
+        return ok, bad, n_solves, invalid, plain, utf16
+
+    ok, bad, n_solves, invalid, plain, utf16 = asyncio.run(scenario())
+    assert ok.status_code == 200 and ok.json()["case"] == "sum"
+    assert bad.status_code == 422 and "unknown case 'nope'" in bad.json()["detail"]
+    assert n_solves == 2, f"{n_solves} solves for two requests"
+    assert invalid.status_code == 422 and "feet" in invalid.json()["detail"]
+    # what FastAPI's route does with a body that is not declared JSON, and with UTF-16 JSON
+    assert plain.status_code == 422 and "JSON object" in plain.json()["detail"]
+    assert utf16.status_code == 200 and utf16.content == ok.content
+    assert app.state.unexpected_errors == 0
