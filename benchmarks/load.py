@@ -24,6 +24,13 @@ asyncio streams, request bytes built without json, responses parsed only as far 
 line, Content-Length and Server-Timing. Request loops are bounded in time and stop by
 themselves; only loopback is ever contacted.
 
+The peer (on by default, --no-peer skips it): benchmarks/peer.py, a plain FastAPI app calling
+control.dlqr per request (what a user would write instead), started here under uvicorn on
+another free loopback port with one BLAS thread (its LAPACK calls are on 12 x 12 matrices;
+more threads only spin) and driven by the same generator with the same bodies, each of
+its runs right after footlab's run of the same mode. The ratio of throughputs is printed
+per mode (goal >= 5x, issue 13).
+
 Then, for each count in --sessions, it opens that many headless lab tabs (real WebSocket
 clients of the viser protocol through /lab, from benchmarks/sessions.py), and prints how
 many sessions ran in real time (real-time factor >= 0.97, scenes >= 30 Hz) and the count at
@@ -69,6 +76,40 @@ def loopback(url: str) -> bool:
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
+def wait_healthy(url: str, proc: subprocess.Popen, path: str = "/healthz") -> None:
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"the server at {url} exited with status {proc.returncode}")
+        with contextlib.suppress(OSError):
+            with urllib.request.urlopen(f"{url}{path}", timeout=1) as r:
+                if r.status == 200:
+                    return
+        time.sleep(0.2)
+    raise SystemExit(f"the server at {url} did not start within 30 s")
+
+
+@contextlib.contextmanager
+def peer():
+    """Yield (url, pid) of benchmarks/peer.py under uvicorn on a free loopback port."""
+    port = sessions.free_port()
+    here = os.path.dirname(os.path.abspath(__file__))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uvicorn", "--app-dir", here, "peer:app", "--host", "127.0.0.1"]
+        + ["--port", str(port), "--log-level", "warning"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        wait_healthy(url, proc, "/openapi.json")
+        yield url, proc.pid
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
 @contextlib.contextmanager
 def server(url: str | None, max_sessions: int):
     """Yield (url, pid or None): the given server, or one started here on a free loopback port."""
@@ -84,15 +125,7 @@ def server(url: str | None, max_sessions: int):
     )
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            with contextlib.suppress(OSError):
-                with urllib.request.urlopen(f"{url}/healthz", timeout=1) as r:
-                    if r.status == 200:
-                        break
-            time.sleep(0.2)
-        else:
-            raise SystemExit("server did not start within 30 s")
+        wait_healthy(url, proc)
         yield url, proc.pid
     finally:
         proc.terminate()
@@ -337,6 +370,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=float, default=1.0, help="s of unrecorded load before each run")
     ap.add_argument("--server-pid", type=int, help="pid for the server's CPU (default: found by its port)")
     ap.add_argument("--json", metavar="FILE", help="also write every run's figures to FILE")
+    ap.add_argument("--no-peer", action="store_true", help="skip the control.dlqr peer (benchmarks/peer.py)")
     ap.add_argument("--sessions", default="16,20,24,28", help='lab session counts to try ("" skips)')
     ap.add_argument("--session-seconds", type=float, default=6.0, help="measurement window per count")
     a = ap.parse_args()
@@ -347,11 +381,16 @@ def main() -> None:
         raise SystemExit("only plain http:// is spoken here")
     modes = list(MODES) if a.mode == "both" else [a.mode]
     runs: list[dict] = []
-    with server(a.url, max(counts, default=1)) as (url, pid):
+    peer_runs: list[dict] = []
+    with (
+        server(a.url, max(counts, default=1)) as (url, pid),
+        contextlib.nullcontext((None, None)) if a.no_peer else peer() as (peer_url, peer_pid),
+    ):
         pid = a.server_pid or pid or listening_pid(urlsplit(url).port or 80)
         print(
             f"POST /api/design, {a.clients} concurrent closed-loop clients (keep-alive HTTP/1.1), "
             f"{a.seconds:g} s per run, on {url} (server pid {pid or 'unknown: pass --server-pid'})"
+            + (f"; the control.dlqr peer on {peer_url}" if peer_url else "")
         )
         for n in range(a.runs):
             for mode in modes:
@@ -359,12 +398,23 @@ def main() -> None:
                 runs.append(r)
                 print(f"run {n + 1}/{a.runs}, {r['wall_s']:.1f} s" if a.runs > 1 else f"{r['wall_s']:.1f} s")
                 print(report(r), flush=True)
+                if peer_url:
+                    q = asyncio.run(drive(peer_url, mode, a.clients, a.seconds, a.warmup, peer_pid))
+                    q["peer"] = True
+                    peer_runs.append(q)
+                    print("  the peer (benchmarks/peer.py: FastAPI + control.dlqr per request):")
+                    lines = report(q).splitlines()[1:]  # no header; no Server-Timing in the peer
+                    print("\n".join("  " + line for line in lines if "in the app" not in line))
+                    print(
+                        f"  footlab / peer throughput: {r['rps'] / q['rps']:.1f}x  (goal >= 5x)", flush=True
+                    )
         if counts:
             lab_sessions(url, counts, a.session_seconds, pid)
     if a.runs > 1:
         print(f"medians over {a.runs} runs:")
         for mode in modes:
             mine = [r for r in runs if r["mode"] == mode]
+            theirs = [q for q in peer_runs if q["mode"] == mode]
             med = {k: statistics.median(r[k] for r in mine) for k in MEDIAN_KEYS}
             print(
                 f"  {mode:8s}: {med['rps']:,.0f} req/s, p50 {med['p50_ms']:.1f} ms, p99 {med['p99_ms']:.1f} ms,"
@@ -372,9 +422,16 @@ def main() -> None:
                 f" errors {sum(r['errors'] for r in mine)} in all, CPU server {med['cpu_server']:.2f}"
                 f" / generator {med['cpu_generator']:.2f} cores"
             )
+            if theirs:
+                ratio = statistics.median(r["rps"] / q["rps"] for r, q in zip(mine, theirs))
+                print(
+                    f"  {'peer':8s}: {statistics.median(q['rps'] for q in theirs):,.0f} req/s, p99 "
+                    f"{statistics.median(q['p99_ms'] for q in theirs):.1f} ms, errors "
+                    f"{sum(q['errors'] for q in theirs)} in all; footlab / peer {ratio:.1f}x (goal >= 5x)"
+                )
     if a.json:
         with open(a.json, "w") as f:
-            json.dump(runs, f, indent=1)
+            json.dump(runs + peer_runs, f, indent=1)
 
 
 if __name__ == "__main__":
