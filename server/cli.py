@@ -20,7 +20,14 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from footlab.server.schemas import DesignRequest, design_response, dumps, parse_items, validation_message
+from footlab.server.schemas import (
+    TABLE_PARAMS,
+    DesignRequest,
+    design_response,
+    dumps,
+    parse_items,
+    validation_message,
+)
 from footlab.sim.checks import FootlabError
 from footlab.sim.design import CASES, MAX_FEET, prepare
 
@@ -170,9 +177,6 @@ def _bar(total: int, show: bool):
     return tqdm(total=total, disable=not show, file=sys.stderr, unit=" designs", desc="designing")
 
 
-_TABLE_PARAMS = ("ml", "inertia", "g", "ts")
-
-
 def _read_table(path: str, n: int, m: int) -> dict:
     """The columns of a --table CSV file as ``design_table`` keyword arguments."""
     import csv
@@ -187,7 +191,7 @@ def _read_table(path: str, n: int, m: int) -> dict:
     if not rows:
         raise InputError(f"{path}: empty; expected a CSV header such as ml,ts,Q0,Q1,Q2,Q3")
     header = [h.strip() for h in rows[0]]
-    known = [*_TABLE_PARAMS, *(f"Q{i}" for i in range(n)), *(f"R{i}" for i in range(m))]
+    known = [*TABLE_PARAMS, *(f"Q{i}" for i in range(n)), *(f"R{i}" for i in range(m))]
     unknown = [h for h in header if h not in known]
     if unknown or len(set(header)) < len(header):
         what = f"unknown column {unknown[0]!r}" if unknown else "a column named twice"
@@ -202,7 +206,7 @@ def _read_table(path: str, n: int, m: int) -> dict:
             except ValueError:
                 raise InputError(f"{path}: line {i}, column {header[j]}: not a number: {cell!r}") from None
     col = {h: values[:, j] for j, h in enumerate(header)}
-    kwargs: dict[str, Any] = {k: col[k] for k in _TABLE_PARAMS if k in col}
+    kwargs: dict[str, Any] = {k: col[k] for k in TABLE_PARAMS if k in col}
     for w, size in (("Q", n), ("R", m)):
         given = [f"{w}{i}" for i in range(size) if f"{w}{i}" in col]
         if given and len(given) < size:

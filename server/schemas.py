@@ -262,8 +262,25 @@ class ItemErrorOut(BaseModel):
     error: str
 
 
+class DesignFieldsOut(BaseModel):
+    """A design with only the ``fields`` a batch asked for."""
+
+    case: str | None = None
+    feet: int | None = None
+    params: dict[str, float] | None = None
+    states: list[str] | None = None
+    K: list[list[float]] | None = None
+    native: NativeOut | None = None
+    poles: list[tuple[float, float]] | None = None
+    hidden: list[bool] | None = None
+    stable: bool | None = None
+    structure: StructureOut | None = None
+
+
 class BatchOut(BaseModel):
-    results: list[DesignOut | ItemErrorOut] = Field(description='a design or {"error": ...}, in order')
+    results: list[DesignOut | ItemErrorOut | DesignFieldsOut] = Field(
+        description='a design (only the keys in `fields`, if given) or {"error": ...}, in order'
+    )
 
 
 class SummaryOut(BaseModel):
@@ -412,7 +429,6 @@ MAX_TABLE = 100_000  # designs per POST /api/design/table
 MAX_TABLE_BODY = 64 << 20  # bytes: 100,000 rows with full per-row Q and R fit
 TABLE_FIELDS = ("K", "native_K", "stable", "poles", "hidden", "structure")
 TABLE_PARAMS = ("ml", "inertia", "g", "ts")
-TABLE_STRUCTURE = ("P", "D", "I1", "I2", "cross_coupling", "symmetric", "stability_margin", "spectral_radius")
 
 
 class _TableParams(msgspec.Struct, forbid_unknown_fields=True):

@@ -467,19 +467,10 @@ def design_table(
         )
     for k, unit in (("ml", "kg m"), ("inertia", "kg m^2"), ("g", "m/s^2"), ("ts", "s")):
         _refuse(k, check_positive_stack(k, cols[k], unit), len(cols[k]))
-    ts_col = cols["ts"]
-    _refuse(
-        "ts",
-        [
-            None
-            if t <= TS_MAX
-            else f"ts must be <= {TS_MAX:g} s for the Euler model of Eq. 3; got {float(t)}"
-            for t in ts_col
-        ]
-        if (ts_col > TS_MAX).any()
-        else [],
-        len(ts_col),
-    )
+    too_long: list[str | None] = [None] * len(cols["ts"])
+    for k in np.flatnonzero(cols["ts"] > TS_MAX):
+        too_long[k] = f"ts must be <= {TS_MAX:g} s for the Euler model of Eq. 3; got {float(cols['ts'][k])}"
+    _refuse("ts", too_long, len(cols["ts"]))
     Qs = Rs = None
     if case != "robot":
         checked = {}
