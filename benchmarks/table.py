@@ -151,8 +151,8 @@ def post_table(client: httpx.Client, url: str, d, rows) -> tuple[float, np.ndarr
     return dt, K, float(r.headers["server-timing"].split("dur=")[1])
 
 
-def post_batch(client: httpx.Client, url: str, d, rows, fields) -> tuple[float, np.ndarray]:
-    """(seconds end to end, K) of one POST /api/design/batch of the designs ``rows``."""
+def post_batch(client: httpx.Client, url: str, d, rows, fields) -> tuple[float, np.ndarray, float]:
+    """(seconds end to end, K, ms inside the server) of one POST /api/design/batch of ``rows``."""
     ml, inertia, g, ts, Q, R = d
     t = time.perf_counter()
     items = [
@@ -173,7 +173,7 @@ def post_batch(client: httpx.Client, url: str, d, rows, fields) -> tuple[float, 
     if r.status_code != 200:
         raise SystemExit(f"HTTP {r.status_code}: {r.text[:300]}")
     K = np.array([x["K"] for x in orjson.loads(r.content)["results"]], dtype=float)
-    return time.perf_counter() - t, K
+    return time.perf_counter() - t, K, float(r.headers["server-timing"].split("dur=")[1])
 
 
 def loop_per_design(d, rows) -> float:
@@ -258,16 +258,18 @@ def main() -> None:
         if a.batch:
             rows = np.arange(a.batch)
             for fields in (None, ["K"]):
-                rest, loop = [], []
+                rest, loop, server_ms = [], [], []
                 for _ in range(a.repeats):
-                    dt, K = post_batch(client, url, d, rows, fields)
+                    dt, K, ms = post_batch(client, url, d, rows, fields)
                     rest.append(dt)
+                    server_ms.append(ms)
                     loop.append(loop_sample() * a.batch)
                 ratio = statistics.median(lp / r for lp, r in zip(loop, rest))
                 label = "full answers" if fields is None else "fields K"
                 print(f"POST /api/design/batch, {a.batch} per-item designs, {label}:")
                 print(
-                    f"  end to end {statistics.median(rest) * 1e3:.0f} ms, control.dlqr "
+                    f"  end to end {statistics.median(rest) * 1e3:.0f} ms (in the server "
+                    f"{statistics.median(server_ms):.0f} ms), control.dlqr "
                     f"{statistics.median(loop) * 1e3:.0f} ms (scaled from {a.loop_sample} per repeat): "
                     f"{ratio:.1f}x  (goal >= 10x)"
                 )

@@ -210,7 +210,8 @@ def from_gains(K, params: BalanceParams | None = None, feet: int = 2, case: str 
     params = params or BalanceParams()
     native("coupled", feet)  # checks feet
     K = check_matrix("K", K, (feet, feet + 2), context=f"(one row per ankle, states {common_states(feet)})")
-    A, B = plant(params, feet)
+    with np.errstate(all="ignore"):  # extreme parameters overflow the plant: NaN poles, not stable
+        A, B = plant(params, feet)
     states = common_states(feet)
     return Design(case, params, feet, states, K, states, K, None, None, analyse(K, A, B))
 

@@ -61,22 +61,26 @@ def analyse_columns(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> dict[str, np
     """``analyse_batch`` as columns: arrays [N] named as ``Structure``'s fields (``poles``
     [N, n] complex, ``hidden`` [N, n]; ``cross_coupling`` NaN where I1 == 0). An item whose
     closed loop is not finite (an overflowing plant) gets NaN poles and is not stable; it
-    does not stop the others' eigen-decomposition."""
-    K = np.asarray(K, float)
+    does not stop the others' eigen-decomposition. Overflows on extreme gains give inf
+    or NaN entries (null in JSON), not warnings."""
+    with np.errstate(all="ignore"):
+        return _columns(np.asarray(K, float), A, B)
+
+
+def _columns(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> dict[str, np.ndarray]:
     N, feet, n = K.shape
     integ = K[:, :, 2:]
     diag = np.einsum("kii->ki", integ)
     off = ~np.eye(feet, dtype=bool)
     I1 = diag.mean(axis=1)
     I2 = integ[:, off].mean(axis=1) if feet > 1 else np.zeros(N)
-    with np.errstate(all="ignore"):
-        Acl = A - B @ K
+    Acl = A - B @ K
     good = np.isfinite(Acl).all(axis=(1, 2))
     poles = np.full((N, n), np.nan, complex)
     hidden = np.zeros((N, n), bool)
     if good.any():
         Kg = K[good] if not good.all() else K
-        p, vecs = np.linalg.eig(Acl[good] if not good.all() else Acl)
+        p, vecs = _eig(Acl[good] if not good.all() else Acl)
         # PBH: a mode is hidden when its eigenvector produces no θ, θ̇ or torque.
         C = np.concatenate([np.broadcast_to(np.eye(2, n), (len(p), 2, n)), -Kg], axis=1)
         seen = np.linalg.norm(C @ vecs, axis=1)
@@ -93,8 +97,7 @@ def analyse_columns(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> dict[str, np
         & (np.abs(diag - diag[:, :1]) <= tol).all(axis=1)
         & (np.abs(cross - cross[:, :1]).max(axis=2) <= tol).all(axis=1)
     )
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cc = np.where(I1 != 0, np.abs(I2) / np.abs(I1), np.nan)
+    cc = np.where(I1 != 0, np.abs(I2) / np.abs(I1), np.nan)
     return {
         "P": K[:, :, 0].mean(axis=1),
         "D": K[:, :, 1].mean(axis=1),
@@ -108,3 +111,19 @@ def analyse_columns(K: np.ndarray, A: np.ndarray, B: np.ndarray) -> dict[str, np
         "spectral_radius": mags.max(axis=1),
         "stable": margin < 1.0,
     }
+
+
+def _eig(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues and vectors of a stack; an item LAPACK cannot decompose gets NaN, and
+    does not take the others with it."""
+    try:
+        return np.linalg.eig(M)
+    except np.linalg.LinAlgError:
+        N, n, _ = M.shape
+        p, v = np.full((N, n), np.nan, complex), np.full((N, n, n), np.nan, complex)
+        for i in range(N):
+            try:
+                p[i], v[i] = np.linalg.eig(M[i])
+            except np.linalg.LinAlgError:
+                pass
+        return p, v

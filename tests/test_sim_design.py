@@ -199,3 +199,40 @@ def test_extreme_inputs_raise_only_footlab_errors(case, params, q, r):
 def test_a_plant_that_overflows_is_refused_with_a_reason():
     with pytest.raises(DesignError, match="not finite in double precision"):
         design(params=BalanceParams(inertia=1e-310))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    K=st.lists(
+        st.lists(st.floats(-1.7e308, 1.7e308, allow_nan=False), min_size=4, max_size=4),
+        min_size=2,
+        max_size=2,
+    ),
+    params=st.dictionaries(st.sampled_from(["ml", "inertia", "g"]), EXTREME, max_size=3),
+)
+def test_extreme_custom_gains_are_analysed_or_refused_with_footlab_errors(K, params):
+    # A closed loop that overflows has no poles to speak of: NaN poles, not stable, no LinAlgError.
+    try:
+        d = from_gains(K, BalanceParams(**params))
+    except FootlabError:
+        return
+    s = d.structure
+    assert s.stable is (bool(np.all(np.isfinite(s.poles))) and s.stability_margin < 1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    cols=st.dictionaries(
+        st.sampled_from(["ml", "inertia", "g", "ts"]), st.lists(EXTREME, min_size=3, max_size=3), max_size=4
+    ),
+    q=st.lists(st.lists(EXTREME | st.just(0.0), min_size=4, max_size=4), min_size=3, max_size=3),
+)
+def test_extreme_tables_answer_or_refuse_with_footlab_errors(cols, q):
+    from footlab.sim.design import design_table
+
+    try:
+        t = design_table("coupled", **cols, Q_diag=q)
+    except FootlabError:
+        return
+    for i, e in enumerate(t.errors):
+        assert (e is None) == bool(np.isfinite(t.K[i]).all()), (i, e)
