@@ -114,13 +114,17 @@ def designs(reqs: list[DesignRequest]) -> list[Design | FootlabError]:
         return out
 
 
+ANALYSED = {"poles", "hidden", "stable", "structure"}  # design fields that need the eigen-analysis
+
+
 def design_answers(reqs: list[DesignRequest], fields: list[str] | None = None) -> list[dict | FootlabError]:
     """The ``design_response`` of each request (only ``fields``, if given) or the
     ``FootlabError`` it raised, in order: ``designs`` without a ``Design`` object per item,
     the answers built from the solved columns (``schemas.group_responses``)."""
+    analyse = fields is None or bool(ANALYSED & set(fields))
     try:
         with numerics("design"):
-            failed, groups = design_groups([r.to_sim() for r in reqs])
+            failed, groups = design_groups([r.to_sim() for r in reqs], analyse=analyse)
             out: list = list(failed)
             for g in groups:
                 for i, a in zip(g.rows, group_responses(g, fields), strict=True):

@@ -342,10 +342,14 @@ def group_responses(g: BatchGroup, fields: list[str] | None = None) -> list[dict
     K, Kn = t.K.tolist(), t.native_K.tolist()
     Q = [None] * len(t) if g.Q is None else g.Q.tolist()
     R = [None] * len(t) if g.R is None else g.R.tolist()
-    poles = np.stack([t.poles.real, t.poles.imag], axis=-1).tolist()
-    hidden, stable = t.hidden.tolist(), t.stable.tolist()
-    st = {k: t.structure[k].tolist() for k in STRUCTURE_FIELDS}
-    cc = [None if c != c else c for c in st["cross_coupling"]]  # NaN: I1 = 0
+    if t.structure is None:  # not analysed (design_groups(analyse=False)): no poles to give
+        poles = hidden = stable = cc = [None] * len(t)
+        st = dict.fromkeys(STRUCTURE_FIELDS, [None] * len(t))
+    else:
+        poles = np.stack([t.poles.real, t.poles.imag], axis=-1).tolist()
+        hidden, stable = t.hidden.tolist(), t.stable.tolist()
+        st = {k: t.structure[k].tolist() for k in STRUCTURE_FIELDS}
+        cc = [None if c != c else c for c in st["cross_coupling"]]  # NaN: I1 = 0
     out: list[dict | str] = []
     for j, p in enumerate(g.params):
         if t.errors[j]:

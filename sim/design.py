@@ -283,10 +283,13 @@ class BatchGroup:
         )
 
 
-def design_groups(requests: list[dict]) -> tuple[list[FootlabError | None], list[BatchGroup]]:
+def design_groups(
+    requests: list[dict], analyse: bool = True
+) -> tuple[list[FootlabError | None], list[BatchGroup]]:
     """``design_batch``'s work, as columns: per request the ``FootlabError`` its checks raised
     (or None), and per (case, feet) one ``BatchGroup`` of the others, checked as stacks
-    (``sim.checks.check_weights``) and solved as one table."""
+    (``sim.checks.check_weights``) and solved as one table (analysed unless ``analyse`` is
+    False: then ``BatchGroup.design`` is not available, only the gains)."""
     failed: list[FootlabError | None] = [None] * len(requests)
     grouped: dict[tuple[str, int], list[tuple[int, tuple]]] = {}
     for i, req in enumerate(requests):
@@ -322,7 +325,7 @@ def design_groups(requests: list[dict]) -> tuple[list[FootlabError | None], list
             continue
         ps = [c[1] for _, c in items]
         cols = [np.array([getattr(p, f) for p in ps]) for f in ("ml", "inertia", "g", "ts")]
-        table = _solve_rows(case, feet, len(items), cols, Qs, Rs)
+        table = _solve_rows(case, feet, len(items), cols, Qs, Rs, analyse=analyse)
         groups.append(BatchGroup([i for i, _ in items], ps, Qs, Rs, table))
     return failed, groups
 

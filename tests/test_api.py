@@ -557,3 +557,16 @@ def test_only_numerical_failures_are_422_anything_else_a_counted_500(monkeypatch
         else:
             assert f"internal error ({name})" in resp.json()["detail"]
     assert app.state.unexpected_errors == (3 if status == 500 else 0)
+
+
+def test_batch_fields_keep_only_those_keys_with_the_same_values(client):
+    items = [{}, {"case": "sum", "Q_diag": [1, 1, 10]}, {"case": "nope"}, {"Q_diag": [1, 1, 0, 0]}]
+    full = client.post("/api/design/batch", json={"items": items}).json()["results"]
+    for fields in (["K"], ["K", "stable"], ["structure", "params"], []):
+        r = client.post("/api/design/batch", json={"items": items, "fields": fields})
+        assert r.status_code == 200, r.text
+        BatchOut.model_validate(r.json())
+        for got, want in zip(r.json()["results"], full, strict=True):
+            assert got == ({"error": want["error"]} if "error" in want else {k: want[k] for k in fields})
+    r = client.post("/api/design/batch", json={"items": items, "fields": ["gains"]})
+    assert r.status_code == 422 and "fields[0]" in r.json()["detail"]

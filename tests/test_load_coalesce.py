@@ -50,9 +50,9 @@ def _client(app) -> httpx.AsyncClient:
 def batch_sizes(monkeypatch):
     sizes: list[int] = []
 
-    def recording(requests):
+    def recording(requests, **kw):
         sizes.append(len(requests))
-        return ORIGINAL_DESIGN_GROUPS(requests)
+        return ORIGINAL_DESIGN_GROUPS(requests, **kw)
 
     monkeypatch.setattr(api, "design_groups", recording)
     return sizes
@@ -84,9 +84,9 @@ def test_concurrent_answers_are_those_of_lone_requests(batch_sizes):
 def test_designs_run_in_a_worker_thread_not_on_the_event_loop(monkeypatch):
     threads: set[int] = set()
 
-    def recording(requests):
+    def recording(requests, **kw):
         threads.add(threading.get_ident())
-        return ORIGINAL_DESIGN_GROUPS(requests)
+        return ORIGINAL_DESIGN_GROUPS(requests, **kw)
 
     monkeypatch.setattr(api, "design_groups", recording)
 
@@ -103,7 +103,7 @@ def test_designs_run_in_a_worker_thread_not_on_the_event_loop(monkeypatch):
 def test_a_bug_in_the_numerics_is_a_500_for_its_lot_and_the_queue_goes_on(monkeypatch):
     app = create_app()
 
-    def broken(requests):
+    def broken(requests, **kw):
         raise RuntimeError("simulated bug")
 
     async def scenario():
