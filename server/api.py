@@ -1,14 +1,14 @@
-"""REST routes under /api: list the cases, design gains (one or a batch), simulate.
+"""REST routes under /api: list the cases, design gains (one, a batch or a table), simulate.
 
-The handlers only translate: request model -> ``sim`` call -> response dict. The numerics
-never run on the event loop, which also relays the lab's WebSockets: sync ``def`` handlers
-(batches of up to 1000 designs, simulations, MuJoCo) run in FastAPI's worker threads.
-``POST /api/design``, the one route clients call many times a second, is an ``async def``
-whose designs are coalesced (``Coalescer``): what arrives together is solved together, in
-one vectorised call in one worker thread. As a sync ``def`` each request hopped to a thread
-of its own and was solved alone: 2.1 ms of server CPU per request and p99 120 ms at 32
-clients, against ~0.65 ms and 32 ms now (benchmarks/load.py; limiting the thread pool to 1-4
-threads instead did not help).
+The handlers only translate: request -> ``sim`` call -> response JSON. The numerics never
+run on the event loop, which also relays the lab's WebSockets: sync ``def`` handlers
+(batches, simulations, MuJoCo) run in FastAPI's worker threads, and the table route hands
+its parse, solve and JSON to one. ``POST /api/design``, the one route clients call many times
+a second, is answered by ``FastDesign`` (the framework's request handling skipped for valid
+JSON) and its designs are coalesced (``Coalescer``): what arrives together is solved and
+rendered together, in one vectorised call in one worker thread. As a sync ``def`` each
+request hopped to a thread of its own and was solved alone, which cost several times the
+server CPU per request (README, "REST API"; limiting the thread pool instead did not help).
 """
 
 from __future__ import annotations
@@ -99,21 +99,6 @@ def numerics(what: str) -> Iterator[None]:
         ) from e
 
 
-def designs(reqs: list[DesignRequest]) -> list[Design | FootlabError]:
-    """The ``Design`` of each request or the ``FootlabError`` it raised, in order, in as few
-    vectorised solves as ``sim.design.design_batch`` can; one bad request fails no other."""
-    try:
-        with numerics("design"):
-            return design_batch([r.to_sim() for r in reqs])
-    except FootlabError as e:  # one item broke the vectorised solve: isolate it
-        if len(reqs) == 1:
-            return [e]
-        out: list[Design | FootlabError] = []
-        for r in reqs:
-            out += designs([r])
-        return out
-
-
 ANALYSED = {"poles", "hidden", "stable", "structure"}  # design fields that need the eigen-analysis
 
 
@@ -148,13 +133,14 @@ def design_items(items: list[DesignRequest | InvalidItem], fields: list[str] | N
 
 def design_one(req: DesignRequest) -> Design:
     """The ``Design`` of one request; raises ``FootlabError`` (-> 422)."""
-    (d,) = designs([req])
+    with numerics("design"):
+        (d,) = design_batch([req.to_sim()])
     if isinstance(d, FootlabError):
         raise d
     return d
 
 
-# Designs per coalesced solve (~2.6 ms of CPU in a worker thread). The solver's kernel solves
+# Designs per coalesced solve: a few ms of CPU in a worker thread. The solver's kernel solves
 # every item on its own, so a design comes out the same, to the last bit, whatever arrived
 # with it (tests/test_load_coalesce.py).
 COALESCE_MAX = 32
@@ -164,9 +150,9 @@ class Coalescer:
     """Single designs that are waiting at the same moment, solved in one vectorised call.
 
     ``POST /api/design`` requests queue here. One task at a time hands up to ``COALESCE_MAX``
-    of them to ``designs`` in a worker thread, then the next lot: under load, each lot is what
-    arrived while the previous one was being solved. In a lot of 32 the numerics cost ~0.09 ms
-    a design instead of ~0.6 ms alone (what remains per item is mostly checking its input).
+    of them to ``rendered`` in a worker thread, then the next lot: under load, each lot is what
+    arrived while the previous one was being solved. In a lot the per-design cost of the
+    numerics is a fraction of a design solved alone (what remains is mostly Python per item).
     Each waiter gets what ``design_one`` would have given it, errors included: nothing is
     cached or shared between requests. One instance per event loop (``coalescer()``).
     """
@@ -442,7 +428,7 @@ def _table(body: bytes) -> bytes:
     kwargs, fields, rows = parse_table(body)
     if rows > MAX_TABLE:
         raise HTTPException(413, f"table of {rows} designs exceeds the limit of {MAX_TABLE} per request")
-    analyse = any(f in fields for f in ("stable", "poles", "hidden", "structure"))
+    analyse = bool(ANALYSED & set(fields))
     with numerics("design"):
         t = design_table(**kwargs, analyse=analyse)
     return table_response(t, fields)
@@ -477,6 +463,6 @@ async def design_table_(request: Request):
     body = await request.body()
     loop = asyncio.get_running_loop()
     gate = _table_gates.get(loop) or _table_gates.setdefault(loop, asyncio.Semaphore(1))
-    async with gate:  # one table at a time: a 100,000-row request holds ~100 MiB while solved
+    async with gate:  # one table at a time: a large one holds its columns in memory while solved
         content = await anyio.to_thread.run_sync(_table, body)
     return Response(content, media_type="application/json")

@@ -233,4 +233,3 @@ def create_app(lab: LabConfig | None = None, cors_origins: list[str] | None = No
 
     app.mount("/static", Assets(directory=str(STATIC)), name="static")
     return app
-

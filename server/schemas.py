@@ -425,9 +425,9 @@ def validation_message(errors: list[dict], whole: str = "the request body, sent 
 
 # --- POST /api/design/table: one case, many designs, as columns ---------------------------
 # Parsed by msgspec straight into typed, strictly checked lists (no strings or booleans for
-# numbers, no NaN, no unknown fields; ~1.3x orjson's untyped parse on a 100,000-row body,
-# with the checks included), then handed to numpy. Answered by orjson, which writes numpy
-# arrays as they are (~7x faster than going through lists) and NaN as null.
+# numbers, no NaN, no unknown fields; faster than an untyped parse, checks included: see the
+# README's Dependencies), then handed to numpy. Answered by orjson, which writes numpy arrays
+# as they are and NaN as null.
 
 MAX_TABLE = 100_000  # designs per POST /api/design/table
 MAX_TABLE_BODY = 64 << 20  # bytes: 100,000 rows with full per-row Q and R fit

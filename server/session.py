@@ -14,6 +14,7 @@ gains act on the torque history so far, and the body sees a torque step of
 A diverging sim (a fall, a non-finite state) is caught by ``BipedSim``, announced through
 ``Frame.notices`` and reset.
 """
+
 from __future__ import annotations
 
 import csv
