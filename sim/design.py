@@ -33,7 +33,6 @@ from footlab.sim.checks import (
     FootlabError,
     check_matrix,
     check_positive_stack,
-    check_weight,
     check_weight_stack,
     check_weights,
 )
@@ -216,20 +215,9 @@ def from_gains(K, params: BalanceParams | None = None, feet: int = 2, case: str 
     return Design(case, params, feet, states, K, states, K, None, None, analyse(K, A, B))
 
 
-def check_request(case: str = "coupled", params=None, Q=None, R=None, feet: int = 2):
-    """Checked (case, params, feet, Q, R) of one design request; raises ``FootlabError``.
-    (``design_batch`` checks a batch's weights as stacks, with the same messages.)"""
-    case, params, feet, Q, R = _request_parts(case, params, Q, R, feet)
-    if case == "robot":
-        return case, params, feet, None, None
-    n, m = weight_shapes(case, feet)
-    Qm = check_weight("Q", Q, n, context=_q_context(case, feet))
-    Rm = check_weight("R", R, m, pd=True, context=_r_context(case, feet))
-    return case, params, feet, Qm, Rm
-
-
 def _request_parts(case: str = "coupled", params=None, Q=None, R=None, feet: int = 2):
-    """Everything of one request checked but its weights, in ``check_request``'s order."""
+    """(case, params, feet, Q, R) of one request, everything but the weights checked (params
+    first, then case and feet); raises ``FootlabError``."""
     params = params if isinstance(params, BalanceParams) else BalanceParams(**(params or {}))
     native(case, feet)
     if case == "robot" and (Q is not None or R is not None):
@@ -300,7 +288,7 @@ def design_groups(
             continue
         except TypeError as e:  # unknown parameter names
             failed[i] = FootlabError(
-                str(e).replace(".__init__()", "").replace("_request_parts()", "check_request()")
+                str(e).replace(".__init__()", "").replace("_request_parts()", "design()")
             )
             continue
         grouped.setdefault((parts[0], parts[2]), []).append((i, parts))
@@ -336,7 +324,7 @@ def design_batch(requests: list[dict]) -> list[Design | FootlabError]:
     stacks and each group is one table (``design_groups``).
 
     Returns, in order, a ``Design`` or the ``FootlabError`` that request raised (the one
-    ``check_request`` would raise for it alone); one bad request does not fail the others.
+    ``design`` would raise for it alone); one bad request does not fail the others.
     """
     failed, groups = design_groups(requests)
     out: list[Design | FootlabError | None] = list(failed)
