@@ -29,7 +29,9 @@ control.dlqr per request (what a user would write instead), started here under u
 another free loopback port with one BLAS thread (its LAPACK calls are on 12 x 12 matrices;
 more threads only spin) and driven by the same generator with the same bodies, each of
 its runs right after footlab's run of the same mode. The ratio of throughputs is printed
-per mode (goal >= 5x, issue 13).
+per mode (goal >= 5x, issue 13), and the ratio of server CPU per request, which holds
+better when other jobs take cores (footlab's event loop is one thread; the peer's dlqr calls
+spread over its thread pool and get a larger share of a contended machine).
 
 Then, for each count in --sessions, it opens that many headless lab tabs (real WebSocket
 clients of the viser protocol through /lab, from benchmarks/sessions.py), and prints how
@@ -406,7 +408,9 @@ def main() -> None:
                     lines = report(q).splitlines()[1:]  # no header; no Server-Timing in the peer
                     print("\n".join("  " + line for line in lines if "in the app" not in line))
                     print(
-                        f"  footlab / peer throughput: {r['rps'] / q['rps']:.1f}x  (goal >= 5x)", flush=True
+                        f"  footlab / peer throughput: {r['rps'] / q['rps']:.1f}x  (goal >= 5x); server CPU per "
+                        f"request, peer / footlab: {q['server_cpu_ms_per_request'] / r['server_cpu_ms_per_request']:.1f}x",
+                        flush=True,
                     )
         if counts:
             lab_sessions(url, counts, a.session_seconds, pid)
@@ -424,10 +428,15 @@ def main() -> None:
             )
             if theirs:
                 ratio = statistics.median(r["rps"] / q["rps"] for r, q in zip(mine, theirs))
+                cpu = statistics.median(
+                    q["server_cpu_ms_per_request"] / r["server_cpu_ms_per_request"]
+                    for r, q in zip(mine, theirs)
+                )
                 print(
                     f"  {'peer':8s}: {statistics.median(q['rps'] for q in theirs):,.0f} req/s, p99 "
                     f"{statistics.median(q['p99_ms'] for q in theirs):.1f} ms, errors "
-                    f"{sum(q['errors'] for q in theirs)} in all; footlab / peer {ratio:.1f}x (goal >= 5x)"
+                    f"{sum(q['errors'] for q in theirs)} in all; footlab / peer {ratio:.1f}x (goal >= 5x), "
+                    f"server CPU per request peer / footlab {cpu:.1f}x"
                 )
     if a.json:
         with open(a.json, "w") as f:
