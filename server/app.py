@@ -25,7 +25,7 @@ from footlab.server.api import router
 from footlab.server.lab import LabConfig, start_lab
 from footlab.server.lab import router as lab_router
 from footlab.server.proxy import router as proxy_router
-from footlab.server.report import router as report_router
+from footlab.server.reproduction import router as report_router
 from footlab.server.schemas import (
     MAX_BATCH,
     MAX_POINTS,
