@@ -391,6 +391,13 @@ def _rows(name: str, value, item_ndim: int) -> np.ndarray:
     return a
 
 
+def _is_vector(value) -> bool:
+    try:
+        return np.ndim(value) == 1
+    except ValueError:  # ragged nesting: _rows refuses it with its message
+        return False
+
+
 def _refuse(name: str, errors: list[str | None], rows: int) -> None:
     """Raise ``FootlabError`` for the first bad row of a column, naming how many are bad."""
     if not any(errors):
@@ -440,7 +447,7 @@ def design_table(
     for w in ("Q", "R"):
         if weights[w] is not None and weights[f"{w}_diag"] is not None:
             raise FootlabError(f"give {w} or {w}_diag, not both")
-        if weights[w] is not None and np.ndim(weights[w]) == 1:  # a diagonal, as design() takes it
+        if weights[w] is not None and _is_vector(weights[w]):  # a diagonal, as design() takes it
             weights[f"{w}_diag"], weights[w] = weights[w], None
     given = {k: v for k, v in weights.items() if v is not None}
     if case == "robot" and given:

@@ -175,6 +175,7 @@ BAD = [
     ({"Qdiag": [1, 1, 1, 1]}, ["Qdiag", "Extra inputs"]),
     ({"Q_diag": [1, 1, 1]}, ["Q diagonal", "length 4"]),
     ({"Q_diag": [[1, 1, 1, 1], [1, 1]]}, ["Q_diag", "rectangular"]),
+    ({"Q": [[], [0.0]]}, ["Q", "rectangular"]),  # found by the OpenAPI fuzz: was a 500
     ({"Q": [[1, 0], [0, 1]]}, ["Q matrix", "(4, 4)", "(2, 2)"]),
     ({"Q": [[[[1]]]]}, ["Q[0][0][0]", "Expected `float`"]),
     ({"Q": np.eye(4).tolist(), "Q_diag": [1, 1, 1, 1]}, ["Q or Q_diag"]),
