@@ -48,8 +48,9 @@ inverted pendulum on two ankles, each with its own torque integrator.
 
 Limits: request body {MAX_BODY // 1024} KiB (HTTP 413 beyond; `/api/design/table`:
 {MAX_TABLE_BODY >> 20} MiB and {MAX_TABLE} rows); `/api/design/batch` at most {MAX_BATCH} items
-(HTTP 413 beyond); `/api/simulate` at most {MAX_STEPS} time steps on the linear engine and {MUJOCO_MAX_SECONDS:g} s on the MuJoCo engine, and `max_points` ≤ {MAX_POINTS}
-samples per series (default 1000).
+(HTTP 413 beyond); `/api/simulate` at most {MAX_STEPS} time steps on the linear engine and
+{MUJOCO_MAX_SECONDS:g} s on the MuJoCo engine, and `max_points` ≤ {MAX_POINTS} samples per series
+(default 1000).
 
 Errors are JSON `{{"detail": "<message naming the problem>"}}`: 422 for invalid input or a
 design with no stabilising solution, 413 for size limits. Numbers that are not finite
