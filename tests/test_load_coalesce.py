@@ -13,7 +13,7 @@ import pytest
 import footlab.server.api as api
 from footlab.server.app import create_app
 
-ORIGINAL_DESIGN_BATCH = api.design_batch
+ORIGINAL_DESIGN_GROUPS = api.design_groups
 
 
 def _bodies() -> list[dict]:
@@ -50,11 +50,11 @@ def _client(app) -> httpx.AsyncClient:
 def batch_sizes(monkeypatch):
     sizes: list[int] = []
 
-    def recording(requests):
+    def recording(requests, **kw):
         sizes.append(len(requests))
-        return ORIGINAL_DESIGN_BATCH(requests)
+        return ORIGINAL_DESIGN_GROUPS(requests, **kw)
 
-    monkeypatch.setattr(api, "design_batch", recording)
+    monkeypatch.setattr(api, "design_groups", recording)
     return sizes
 
 
@@ -84,11 +84,11 @@ def test_concurrent_answers_are_those_of_lone_requests(batch_sizes):
 def test_designs_run_in_a_worker_thread_not_on_the_event_loop(monkeypatch):
     threads: set[int] = set()
 
-    def recording(requests):
+    def recording(requests, **kw):
         threads.add(threading.get_ident())
-        return ORIGINAL_DESIGN_BATCH(requests)
+        return ORIGINAL_DESIGN_GROUPS(requests, **kw)
 
-    monkeypatch.setattr(api, "design_batch", recording)
+    monkeypatch.setattr(api, "design_groups", recording)
 
     async def scenario():
         async with _client(create_app()) as c:
@@ -103,7 +103,7 @@ def test_designs_run_in_a_worker_thread_not_on_the_event_loop(monkeypatch):
 def test_a_bug_in_the_numerics_is_a_500_for_its_lot_and_the_queue_goes_on(monkeypatch):
     app = create_app()
 
-    def broken(requests):
+    def broken(requests, **kw):
         raise RuntimeError("simulated bug")
 
     async def scenario():
@@ -111,7 +111,7 @@ def test_a_bug_in_the_numerics_is_a_500_for_its_lot_and_the_queue_goes_on(monkey
             transport=httpx.ASGITransport(app=app, raise_app_exceptions=False), base_url="http://test"
         ) as c:
             with monkeypatch.context() as m:
-                m.setattr(api, "design_batch", broken)
+                m.setattr(api, "design_groups", broken)
                 failed = await asyncio.gather(*(c.post("/api/design", json={}) for _ in range(3)))
             after = await c.post("/api/design", json={})
         return failed, after
@@ -136,5 +136,64 @@ def test_a_cancelled_waiter_does_not_hold_up_the_others():
 
     (d0, d1, d2), c = asyncio.run(scenario())
     assert isinstance(d1, asyncio.CancelledError)
-    assert d0.K.tolist() == d2.K.tolist() == api.design_one(req).K.tolist()
+    assert d0 == d2 == api.dumps(api.design_response(api.design_one(req)))
     assert c.task is None and not c.pending, "the queue must be idle once every waiter is answered"
+
+
+def test_answers_are_byte_for_byte_those_of_design_one():
+    # The route renders in the worker thread from the solved columns; each answer must be
+    # exactly the JSON of design_response(design_one(request)), and each refusal its message.
+    from pydantic import ValidationError
+
+    app = create_app()
+    bodies = _bodies()
+
+    async def scenario():
+        async with _client(app) as c:
+            return await asyncio.gather(*(c.post("/api/design", json=b) for b in bodies))
+
+    for body, r in zip(bodies, asyncio.run(scenario()), strict=True):
+        try:
+            req = api.DesignRequest.model_validate(body)
+        except ValidationError:
+            assert r.status_code == 422
+            continue
+        try:
+            want = api.dumps(api.design_response(api.design_one(req)))
+        except api.FootlabError as e:
+            assert (r.status_code, r.json()["detail"]) == (422, str(e)), body
+            continue
+        assert (r.status_code, r.content) == (200, want), body
+        assert r.headers["content-type"] == "application/json"
+    assert app.state.unexpected_errors == 0
+
+
+def test_the_lean_path_takes_valid_json_and_leaves_the_rest_to_the_route(batch_sizes):
+    # FastDesign answers what DesignRequest.model_validate_json accepts; a design error is
+    # solved once and answered by the app's handler; everything else goes to the FastAPI
+    # route with the body replayed (its errors, its content-type rules).
+    app = create_app()
+
+    async def scenario():
+        async with _client(app) as c:
+            ok = await c.post("/api/design", json={"case": "sum"})
+            bad = await c.post("/api/design", json={"case": "nope"})
+            n_solves = len(batch_sizes)
+            invalid = await c.post("/api/design", json={"feet": "2"})
+            plain = await c.post("/api/design", content=b"{}", headers={"content-type": "text/plain"})
+            utf16 = await c.post(
+                "/api/design",
+                content='{"case": "sum"}'.encode("utf-16"),
+                headers={"content-type": "application/json"},
+            )
+        return ok, bad, n_solves, invalid, plain, utf16
+
+    ok, bad, n_solves, invalid, plain, utf16 = asyncio.run(scenario())
+    assert ok.status_code == 200 and ok.json()["case"] == "sum"
+    assert bad.status_code == 422 and "unknown case 'nope'" in bad.json()["detail"]
+    assert n_solves == 2, f"{n_solves} solves for two requests"
+    assert invalid.status_code == 422 and "feet" in invalid.json()["detail"]
+    # what FastAPI's route does with a body that is not declared JSON, and with UTF-16 JSON
+    assert plain.status_code == 422 and "JSON object" in plain.json()["detail"]
+    assert utf16.status_code == 200 and utf16.content == ok.content
+    assert app.state.unexpected_errors == 0
