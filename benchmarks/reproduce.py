@@ -26,7 +26,7 @@ import httpx
 
 ROUTES = ("/healthz", "/api/cases", "/reproduction/")
 SERVER = (
-    "import sys, uvicorn; from footlab.server.app import create_app; from footlab.server.lab import LabConfig; "
+    "import sys, uvicorn; from footlab.server.app import create_app; from footlab.server.labcluster import LabConfig; "
     "uvicorn.run(create_app(lab=LabConfig(enabled=False)), host='127.0.0.1', port=int(sys.argv[1]), "
     "log_level='warning')"
 )

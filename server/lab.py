@@ -9,19 +9,30 @@ collected from both and sent in one ``client.atomic()``.
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import secrets
 import threading
 import time
 
 from footlab.server import wire
+from footlab.server.connections import (
+    FULL_PATH,
+    INTERNAL,
+    POLICY,
+    SESSION_PATH,
+    TRY_AGAIN_LATER,
+    close_client,
+    request_path,
+)
 from footlab.server.gui import Panels
 from footlab.server.scene import Scene
 from footlab.server.scheduler import CapacityError, Costs, SessionRegistry, full_message
 from footlab.server.session import LabSession
 
 log = logging.getLogger("footlab.lab")
+
+
+FULL = "The lab is full"
 
 
 class LabView:
@@ -177,37 +188,3 @@ class Lab:
     def stop(self) -> None:
         self.registry.close_all()
         self.server.stop()
-
-
-# The paths the proxy opens on a worker's viser server (viser serves its WebSocket on any path).
-SESSION_PATH = "/s/"  # + a reservation token
-FULL_PATH = "/full/"  # + the whole lab's cap
-TRY_AGAIN_LATER, POLICY, INTERNAL = 1013, 1008, 1011  # WebSocket close codes
-FULL = "The lab is full"
-CLOSE_REASON_BYTES = 123  # a close frame's reason is at most 123 bytes of UTF-8
-
-
-def close_reason(text: str) -> str:
-    """``text`` cut to what a close frame can carry (bytes, whole characters)."""
-    return text.encode()[:CLOSE_REASON_BYTES].decode(errors="ignore")
-
-
-def request_path(server, cid: int) -> str:
-    """The path a viser client's WebSocket was opened at ('' if unknown). viser keeps the
-    connection privately (viser 1.1); tests/test_lab_workers.py checks this still works."""
-    conn = getattr(server._websock_server, "_live_connections", {}).get(cid)
-    request = getattr(conn, "request", None)
-    return str(getattr(request, "path", "") or "").partition("?")[0]
-
-
-def close_client(server, cid: int, code: int, reason: str, delay: float = 0.0) -> None:
-    """Close one viser client's WebSocket with ``code`` (viser 1.1 has no public call for it)."""
-    ws = server._websock_server
-    conn, loop = getattr(ws, "_live_connections", {}).get(cid), ws._background_event_loop
-    if conn is None or loop is None:
-        return
-
-    def close() -> None:
-        asyncio.ensure_future(conn.close(code, close_reason(reason)))
-
-    loop.call_soon_threadsafe(loop.call_later, delay, close)

@@ -42,7 +42,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from starlette.background import BackgroundTask
 from starlette.websockets import WebSocketDisconnect
 
-from footlab.server.lab import FULL_PATH, SESSION_PATH, close_reason
+from footlab.server.connections import FULL_PATH, SESSION_PATH, close_reason
 from footlab.server.labcluster import LabCluster, LabFull
 
 log = logging.getLogger("footlab.proxy")

@@ -35,7 +35,7 @@ from footlab.reproduce.claim import DIFFERS, ILL_POSED, REPRODUCED, Claim
 from footlab.reproduce.sec3_cases import claim_eq9_gains
 from footlab.server import reproduction
 from footlab.server.app import create_app
-from footlab.server.lab import LabConfig
+from footlab.server.labcluster import LabConfig
 from footlab.sim.biped import BipedParams
 from footlab.sim.design import K_PAPER, K_ROBOT, design
 from footlab.sim.params import BalanceParams

@@ -208,7 +208,7 @@ def test_too_many_pushes_over_rest_is_a_422_naming_the_cap():
     import warnings
 
     from footlab.server.app import create_app
-    from footlab.server.lab import LabConfig
+    from footlab.server.labcluster import LabConfig
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "Using `httpx` with `starlette.testclient`")
