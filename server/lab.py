@@ -43,18 +43,18 @@ class LabView:
         self.costs = costs or Costs()
         self.renders = 0
         self.closed = False  # set on disconnect: the scheduler stops drawing before it is joined
+        self._pending: list[tuple[list, list[str]]] = []  # frames collected, not yet sent
         with client.atomic():
             self.scene = Scene(client.scene, session)
             self.panels = Panels(client, session, self.scene)
 
     def render(self, session: LabSession, plots: bool) -> None:
-        """Draw the session's current frame (and, when ``plots``, the panel and charts).
-
-        What changed is collected first and sent in one ``client.atomic()``; a frame with
-        nothing new (quiet stance) sends nothing and does not wake viser's event loop."""
+        """Collect what the session's current frame changes (and, when ``plots``, the panel
+        and charts); ``flush`` sends it. A frame with nothing new (quiet stance) sends
+        nothing and does not wake viser's event loop."""
         if self.closed:
             return
-        clock, add = time.thread_time, self.costs.add
+        clock, cost = time.thread_time, self.costs.seconds
         t0 = clock()
         f = session.frame()
         t1 = clock()
@@ -63,19 +63,27 @@ class LabView:
         t2 = clock()
         if plots:
             self.panels.draw(session, f, ops.append)
-        t3 = clock()
-        if ops:
-            with self.client.atomic():
+        cost["frame"] += t1 - t0
+        cost["draw"] += t2 - t1
+        cost["plots"] += clock() - t2
+        self._pending.append((ops, f.notices))
+
+    def flush(self) -> None:
+        """Send what ``render`` collected, in one ``client.atomic()`` (one wake-up of viser)."""
+        pending, self._pending = self._pending, []
+        if self.closed or not pending:
+            return
+        t0 = time.thread_time()
+        with self.client.atomic():
+            for ops, _ in pending:
                 wire.apply(ops)
-        for text in f.notices:
-            fell = text.startswith("The biped fell")
-            self.client.add_notification(
-                "Fall" if fell else "Reset", text, auto_close_seconds=4.0, color="red" if fell else "blue"
-            )
-        add("frame", t1 - t0)
-        add("draw", t2 - t1)
-        add("plots", t3 - t2)
-        add("send", clock() - t3)
+        for _, notices in pending:
+            for text in notices:
+                fell = text.startswith("The biped fell")
+                self.client.add_notification(
+                    "Fall" if fell else "Reset", text, auto_close_seconds=4.0, color="red" if fell else "blue"
+                )
+        self.costs.seconds["send"] += time.thread_time() - t0
         self.renders += 1
 
 
@@ -160,6 +168,7 @@ class Lab:
                 session.sid,
                 view.render,
                 on_stop=lambda _s, why: self._refuse(client, INTERNAL, why, "This session stopped"),
+                flush=view.flush,
             )
         else:
             self.registry.close(session.sid)

@@ -54,8 +54,9 @@ class Ticker:
         render: Callable[[LabSession, bool], None] | None,
         costs: Costs | None = None,
         on_stop: Callable[[LabSession, str], None] | None = None,
+        flush: Callable[[], None] | None = None,
     ) -> None:
-        self.session, self.render, self.on_stop = session, render, on_stop
+        self.session, self.render, self.on_stop, self.flush = session, render, on_stop, flush
         self.costs = costs or Costs()
         self.active = True
         self.idle = threading.Event()  # set while the scheduler is not inside this session
@@ -68,6 +69,13 @@ class Ticker:
         self._frames: deque[float] = deque()
 
     def tick(self, now: float, plot_every: int) -> None:
+        """One whole tick of this session alone: ``step``, ``draw``, ``send``."""
+        self.step(now)
+        self.draw(now, plot_every)
+        self.send()
+
+    def step(self, now: float) -> None:
+        """Advance the physics to real time (times the time scale asked for)."""
         s = self.session
         dt = 0.0 if self.last is None else now - self.last
         self.last = now
@@ -81,6 +89,10 @@ class Ticker:
                 self.owed = 0.0
         except Exception:  # the physics is in a state it cannot step from: start it again
             self._failed("step", reset=True)
+
+    def draw(self, now: float, plot_every: int) -> None:
+        """Collect what the session's viewer will send (its ``render`` hook)."""
+        s = self.session
         try:
             if self.render is not None:
                 self.render(s, (self.ticks + self.phase) % plot_every == 0)
@@ -93,6 +105,15 @@ class Ticker:
             self._stats.popleft()
         while self._frames and now - self._frames[0] > 3.0:
             self._frames.popleft()
+
+    def send(self) -> None:
+        """Hand what ``draw`` collected to the viewer's connection (its ``flush`` hook)."""
+        if self.flush is None:
+            return
+        try:
+            self.flush()
+        except Exception:
+            self._failed("send", reset=False)
 
     def _failed(self, what: str, reset: bool) -> None:
         """One contained error: logged, counted; the session is reset if its physics failed,
@@ -175,25 +196,41 @@ class Scheduler(threading.Thread):
         deadline = time.perf_counter()
         while not self.stop_event.is_set():
             with self._lock:
-                tickers = list(self._tickers)
-            for t in tickers:
-                if not t.active:
-                    continue
-                t.idle.clear()
-                try:
+                tickers = [t for t in self._tickers if t.active]
+            # Three phases: every session's physics, then every frame collected, then all sent.
+            # The physics releases the GIL at each MuJoCo call; were frames sent in between,
+            # viser's event loop would take it each time and the physics wait for it back.
+            # Sent last, they wake viser's loop once a tick, and it writes them while this
+            # thread sleeps until the next beat.
+            for phase in (self._step, self._draw, self._send):
+                for t in tickers:
                     if t.active:
-                        t.tick(time.perf_counter(), self.plot_every)
-                except Exception:  # escaped a tick's own guards: this session stops, not the thread
-                    log.exception("lab scheduler: session %s stops", t.session.sid)
-                    t.active = False
-                    self.remove(t)
-                finally:
-                    t.idle.set()
+                        phase(t)
             deadline += self.period
             now = time.perf_counter()
             if deadline < now - self.period:  # more than a tick behind: drop it, no burst to catch up
                 deadline = now
             self.stop_event.wait(max(0.0, deadline - now))
+
+    def _guarded(self, t: Ticker, fn) -> None:
+        t.idle.clear()
+        try:
+            fn()
+        except Exception:  # escaped a tick's own guards: this session stops, not the thread
+            log.exception("lab scheduler: session %s stops", t.session.sid)
+            t.active = False
+            self.remove(t)
+        finally:
+            t.idle.set()
+
+    def _step(self, t: Ticker) -> None:
+        self._guarded(t, lambda: t.step(time.perf_counter()))
+
+    def _draw(self, t: Ticker) -> None:
+        self._guarded(t, lambda: t.draw(time.perf_counter(), self.plot_every))
+
+    def _send(self, t: Ticker) -> None:
+        self._guarded(t, t.send)
 
 
 def full_message(cap: int) -> str:
@@ -298,17 +335,18 @@ class SessionRegistry:
         sid: str,
         render: Callable[[LabSession, bool], None] | None = None,
         on_stop: Callable[[LabSession, str], None] | None = None,
+        flush: Callable[[], None] | None = None,
     ) -> None:
         """Run a session opened with ``start=False``: its physics and ``render`` hook. A
         session that fails too often is closed (its place freed), then ``on_stop`` tells
-        its viewer why."""
+        its viewer why. ``render`` collects a frame, ``flush`` sends it (see ``Scheduler``)."""
         with self._lock:
             if sid not in self._sessions:  # closed before it started (the tab went away)
                 return
             session, ticker = self._sessions[sid]
             if ticker is not None:
                 raise FootlabError(f"session {sid!r} runs already")
-            ticker = Ticker(session, render, self.costs, lambda s, why: self._stopped(s, why, on_stop))
+            ticker = Ticker(session, render, self.costs, lambda s, why: self._stopped(s, why, on_stop), flush)
             self._sessions[sid] = (session, ticker)
             if self._scheduler is None:
                 self._scheduler = Scheduler("lab-scheduler", self.scene_hz, self.plot_hz)

@@ -9,6 +9,7 @@ forward lean resisted by τ < 0 puts the CoP in front of the ankle, as in a pers
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,9 +29,14 @@ def cop_from_torque(tau: np.ndarray, load: np.ndarray | float) -> np.ndarray:
 def joint_cop(cop, load) -> np.ndarray:
     """Load-weighted mean of the feet's CoPs (the ZMP of the feet together), m.
 
-    ``cop`` and ``load`` (N) are [..., feet]. A foot without load (in the air, its CoP NaN)
-    counts for nothing; NaN where no foot carries load.
+    ``cop`` and ``load`` (N) are [..., feet] (or, for one instant, tuples of floats: then a
+    float). A foot without load (in the air, its CoP NaN) counts for nothing; NaN where no
+    foot carries load.
     """
+    if isinstance(cop, tuple):  # one instant as Python floats (the live readout): numpy costs ~10x
+        total = sum(load)
+        moment = sum(c * w for c, w in zip(cop, load, strict=True) if w != 0)
+        return moment / total if total > 0 else math.nan
     cop = np.asarray(cop, float)
     load = np.broadcast_to(np.asarray(load, float), cop.shape)
     moment = np.einsum("...i,...i->...", np.where(load != 0, cop, 0.0), load)

@@ -158,6 +158,7 @@ class BipedSim:
             for s in FEET
         }
         self.body_id = int(m.body("body").id)  # the pendulum body (what pushes act on)
+        self._bodies = [(i, m.body(i).name) for i in range(1, m.nbody)]  # what frames() reports
         self._mocap = {s: int(m.body_mocapid[m.body(f"{s}_support").id]) for s in FEET}
         self._i_tau = [adr[f"{s}_ankle_torque"] for s in FEET]
         jnt = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{s}_ankle") for s in FEET]
@@ -474,6 +475,10 @@ class BipedSim:
         )
         return out
 
+    def _c_found_min(self, rec: np.ndarray) -> float:
+        """The fewest contact points either sole had over ``rec``'s steps."""
+        return min(rec[:, c].min() for c in self._i_contact)
+
     def _contact_states(self, rec: np.ndarray) -> np.ndarray:
         """``decode(rec)["state"]`` alone, [T, 2] codes of CONTACT_STATES: the same rule,
         computed from the contact counts and CoP x only (each step calls this; a full
@@ -483,10 +488,13 @@ class BipedSim:
         return contact_code(found, cop, self.params.foot_length)
 
     def _contact_events(self, rec: np.ndarray, base: int) -> None:
-        st = self._contact_states(rec)
-        n = len(st)
-        if n > 1 and not (st[1:] != st[:-1]).any():  # one state per foot all along: the usual tick
-            s0 = st[0].tolist()
+        n = len(rec)
+        if self._c_found_min(rec) >= 3:  # both soles on 3+ corners all along: flat (the usual tick)
+            st = None
+        else:
+            st = self._contact_states(rec)
+        if st is None or (n > 1 and not (st[1:] != st[:-1]).any()):  # one state per foot all along
+            s0 = [0, 0] if st is None else st[0].tolist()
             fallen = None
             for j, name in enumerate(FEET):
                 v = s0[j]
@@ -534,8 +542,8 @@ class BipedSim:
     def frames(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """World pose (position m, quaternion wxyz) of each body, for a viewer: ``body``,
         ``left_foot``, ``right_foot``, ``left_support``, ``right_support``. Copies."""
-        d, m = self.data, self.model
-        return {m.body(i).name: (d.xpos[i].copy(), d.xquat[i].copy()) for i in range(1, m.nbody)}
+        d = self.data
+        return {name: (d.xpos[i].copy(), d.xquat[i].copy()) for i, name in self._bodies}
 
     def state(self) -> dict[str, float]:
         """The controller's state x = [θ, θ̇, a_left, a_right] now (noise-free)."""
@@ -573,7 +581,7 @@ class BipedSim:
             )
             loads.append(load)
             cops.append(cop)
-        joint = float(joint_cop(cops, loads))
+        joint = joint_cop(tuple(cops), tuple(loads))
         tau = tuple(float(v) for v in self.data.actuator_force[:2])
         return Sensors(
             t=self.t,

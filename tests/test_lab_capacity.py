@@ -96,3 +96,20 @@ def test_a_frame_with_nothing_new_sends_nothing():
         assert collect(), "a moving biped sends its poses again"
     finally:
         server.stop()
+
+
+def test_the_flat_fast_path_gives_the_same_events(monkeypatch):
+    """Ticks where both soles keep 3+ contact points skip the per-step contact rule; the
+    events (heel and toe lifts, falls) must be exactly those of the full rule."""
+
+    def events(fast: bool) -> list[dict]:
+        sim = BipedSim(controller=design("independent").K, offsets=(0.0, -6.0))
+        if not fast:
+            monkeypatch.setattr(sim, "_c_found_min", lambda rec: 0.0)
+        for _ in range(600):
+            sim.step(31)
+        return list(sim.events)
+
+    fast, full = events(True), events(False)
+    assert full and {e["kind"] for e in full} >= {"heel_lift", "toe_lift", "fall"}, full
+    assert fast == full
