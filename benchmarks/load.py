@@ -113,15 +113,21 @@ def peer():
 
 
 @contextlib.contextmanager
-def server(url: str | None, max_sessions: int):
-    """Yield (url, pid or None): the given server, or one started here on a free loopback port."""
+def server(
+    url: str | None, max_sessions: int, api_workers: int | None = None, lab_workers: int | None = None
+):
+    """Yield (url, pid or None): the given server, or one started here on a free loopback port
+    (``footlab serve``'s defaults for its process counts unless given)."""
     if url:
         yield url, None
         return
     port = sessions.free_port()
+    counts = [f"--{k}" for k, v in (("api-workers", api_workers), ("lab-workers", lab_workers)) if v]
+    values = [str(v) for v in (api_workers, lab_workers) if v]
     proc = subprocess.Popen(
         [sys.executable, "-m", "footlab.server.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
-        + ["--max-sessions", str(max_sessions)],
+        + ["--max-sessions", str(max(max_sessions, 2))]
+        + [x for pair in zip(counts, values, strict=True) for x in pair],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -156,13 +162,25 @@ def listening_pid(port: int) -> int | None:
 
 
 def process_cpu(pid: int | None) -> float:
-    """CPU seconds (user + system, all threads) of ``pid`` so far; nan if unknown."""
+    """CPU seconds (user + system, all threads) of ``pid`` and every process under it (footlab
+    serve's API and lab workers) so far; nan if unknown."""
     if pid is None:
         return float("nan")
-    try:
-        return sessions.cpu_seconds(pid)
-    except OSError:
-        return float("nan")
+    parents: dict[int, int] = {}
+    for p in filter(str.isdigit, os.listdir("/proc")):
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            with open(f"/proc/{p}/stat") as f:
+                parents[int(p)] = int(f.read().rsplit(")", 1)[1].split()[1])
+    tree, grew = {pid}, True
+    while grew:
+        more = {p for p, pp in parents.items() if pp in tree} - tree
+        tree |= more
+        grew = bool(more)
+    total = 0.0
+    for p in tree:
+        with contextlib.suppress(OSError):
+            total += sessions.cpu_seconds(p)
+    return total if pid in parents else float("nan")
 
 
 def machine_cpu() -> tuple[float, float]:
@@ -339,6 +357,34 @@ def report(r: dict) -> str:
     )
 
 
+async def with_lab(url: str, n: int, clients: int, seconds: float, warmup: float, pid: int | None) -> dict:
+    """``drive`` (varied bodies) while ``n`` headless lab tabs run, half on case independent."""
+    import viser
+
+    ws_url = url.replace("http://", "ws://") + "/lab"
+    proto = f"viser-v{viser.__version__}"
+    stop = asyncio.Event()
+    tabs = [sessions.Client(ws_url, proto, "independent" if i % 2 else None) for i in range(n)]
+    tasks = [asyncio.create_task(t.run(stop)) for t in tabs]
+    t0 = time.monotonic()
+    while (await asyncio.to_thread(sessions.get, url + "/api/lab/sessions"))["count"] < n or not all(
+        t.case_set for t in tabs
+    ):
+        if time.monotonic() - t0 > 90:
+            raise SystemExit(f"the lab did not open {n} sessions in 90 s")
+        await asyncio.sleep(0.2)
+    await asyncio.sleep(3.5)
+    r = await drive(url, "varied", clients, seconds, warmup, pid)
+    snap = await asyncio.to_thread(sessions.get, url + "/api/lab/sessions")
+    stop.set()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    rows = snap["sessions"]
+    r["mode"] = f"varied, with {n} lab sessions"
+    r["lab_rtf_min"] = min((s["real_time_factor"] or 0.0) for s in rows)
+    r["lab_hz_min"] = min((s["scene_rate"] or 0.0) for s in rows)
+    return r
+
+
 def lab_sessions(url: str, counts: list[int], seconds: float, pid: int | None) -> None:
     """benchmarks/sessions.py's sweep over the counts, and where real time is lost."""
     print(f"live lab sessions, {seconds:g} s window per count")
@@ -373,6 +419,16 @@ def main() -> None:
     ap.add_argument("--server-pid", type=int, help="pid for the server's CPU (default: found by its port)")
     ap.add_argument("--json", metavar="FILE", help="also write every run's figures to FILE")
     ap.add_argument("--no-peer", action="store_true", help="skip the control.dlqr peer (benchmarks/peer.py)")
+    ap.add_argument("--api-workers", type=int, help="footlab serve --api-workers (default: its default)")
+    ap.add_argument("--lab-workers", type=int, help="footlab serve --lab-workers (default: its default)")
+    ap.add_argument(
+        "--with-lab",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run the REST load while N lab sessions run (goal: p99 < 50 ms at 8 clients with 30)",
+    )
+    ap.add_argument("--lab-clients", type=int, default=8, help="REST clients for --with-lab (default: 8)")
     ap.add_argument("--sessions", default="16,20,24,28", help='lab session counts to try ("" skips)')
     ap.add_argument("--session-seconds", type=float, default=6.0, help="measurement window per count")
     a = ap.parse_args()
@@ -385,7 +441,7 @@ def main() -> None:
     runs: list[dict] = []
     peer_runs: list[dict] = []
     with (
-        server(a.url, max(counts, default=1)) as (url, pid),
+        server(a.url, max([*counts, a.with_lab], default=1), a.api_workers, a.lab_workers) as (url, pid),
         contextlib.nullcontext((None, None)) if a.no_peer else peer() as (peer_url, peer_pid),
     ):
         pid = a.server_pid or pid or listening_pid(urlsplit(url).port or 80)
@@ -412,6 +468,16 @@ def main() -> None:
                         f"request, peer / footlab: {q['server_cpu_ms_per_request'] / r['server_cpu_ms_per_request']:.1f}x",
                         flush=True,
                     )
+        if a.with_lab:
+            r = asyncio.run(with_lab(url, a.with_lab, a.lab_clients, a.seconds, a.warmup, pid))
+            runs.append(r)
+            print(
+                f"POST /api/design, {a.lab_clients} clients, while {a.with_lab} lab sessions run "
+                f"(half on case independent): p50 {r['p50_ms']:.1f} ms, p99 {r['p99_ms']:.1f} ms "
+                f"(goal < 50 ms), {r['rps']:,.0f} req/s, errors {r['errors']}; lab: real-time factor "
+                f"min {r['lab_rtf_min']:.3f}, scene Hz min {r['lab_hz_min']:.1f}",
+                flush=True,
+            )
         if counts:
             lab_sessions(url, counts, a.session_seconds, pid)
     if a.runs > 1:
