@@ -8,8 +8,9 @@ per kind of action (``key``): a new submission replaces what waits in its slot (
 latest value wins; a click while the same action runs is queued once), and one thread runs
 the slots of all sessions in turn, one action per session per turn. After an action a
 session waits as long as that action took before its next one starts, so a session that
-floods gets at most half of the action thread; the others' actions are not delayed by it
-by more than one action.
+floods gets at most half of the action thread, and the others' actions are not delayed by
+it by more than one action; the thread itself rests as long (up to ``MAX_REST``), so that
+actions leave the scheduler thread at least half of the GIL.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from typing import Any
 log = logging.getLogger("footlab.lab")
 
 Job = tuple[Callable[..., Any], tuple[Any, ...]]
+MAX_REST = 0.05  # s the action thread rests at most after one action
 
 
 class Actions:
@@ -134,3 +136,6 @@ class Actions:
                 if self._slots.get(owner) and owner not in self._turns:
                     self._turns.append(owner)
                 self._cond.notify_all()
+                # and a rest for the thread itself, so that actions never take more than about
+                # half of the GIL from the scheduler that keeps every session in real time
+                self._cond.wait(min(took, MAX_REST))
