@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from fastapi import APIRouter, Request
 
 from footlab.server.gui import Panels
-from footlab.server.scene import Scene
+from footlab.server.scene import Scene, initial_view
 from footlab.server.scheduler import CapacityError, SessionRegistry
 from footlab.server.session import LabSession
 from footlab.sim.checks import FootlabError
@@ -68,9 +68,11 @@ class Lab:
         self.registry = SessionRegistry(max_sessions)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(show_logo=False)
-        # Low, from the side and in front: the sagittal lean and the feet's markers in view.
-        self.server.initial_camera.position = (1.3, -2.1, 0.9)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.4)
+        # The default preset for a typical canvas; each browser's own canvas is framed once known.
+        view = initial_view()
+        self.server.initial_camera.fov = view.fov
+        self.server.initial_camera.position = view.position
+        self.server.initial_camera.look_at = view.look_at
         self.views: dict[int, LabView] = {}
         self._lock = threading.Lock()
         self._building: set[int] = set()  # clients whose session is being built
