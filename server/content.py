@@ -88,7 +88,7 @@ def lesson_text(i: int, params: BipedParams) -> str:
     if i == 1:
         d = design("difference", b)
         mgl = b.ml * b.g
-        theta = (dl + dr) / (2 * d.P - mgl)
+        theta = (dl + dr) / (2 * d.structure.P - mgl)
         joint = -(-mgl * theta) / (2 * load)
         return (
             "One integrator of the torque **difference**.\n\n"

@@ -67,24 +67,42 @@ KEY_GUARD = (
 )
 
 
-class _Number(float):
-    """A float any value converts to, junk as NaN. viser casts a client's value for a number
-    widget with ``type(value)(sent)`` before any callback, and a string there raised a
-    ``ValueError`` quoting all of it (10 MiB logged twice); with this type the cast cannot
-    fail and the callback's check refuses NaN with a short message."""
-
-    def __new__(cls, value=0.0):
-        try:
-            if isinstance(value, str) and len(value) > 64:
-                raise ValueError
-            return super().__new__(cls, value)
-        except (TypeError, ValueError, OverflowError):
-            return super().__new__(cls, math.nan)
+def _as_float(value) -> float:
+    """A client's value for a number widget as a float; anything but a number (a string, a
+    list, null, an integer too large for a float) as NaN, which the callbacks refuse."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return math.nan
+    try:
+        return float(value)
+    except OverflowError:
+        return math.nan
 
 
-def _harden(handle):
-    handle._impl.value = _Number(handle._impl.value)
-    return handle
+def guard_messages(gui_api) -> None:
+    """Check every GUI update a browser sends before viser applies it.
+
+    viser casts a client's value for a widget with ``type(current)(sent)`` and asserts the
+    property exists, before any callback runs: a string for a slider raised ``ValueError``
+    quoting the whole string (10 MiB logged twice), an unknown property an ``AssertionError``.
+    This handler runs first on the same message: number widgets get a float (NaN for junk,
+    refused with a short message by the callback), properties the widget lacks are dropped."""
+    from viser._messages import GuiUpdateMessage
+
+    ws, handles = gui_api._websock_interface, gui_api._gui_input_handle_from_uuid
+
+    def check(_client_id, message) -> None:
+        h = handles.get(message.uuid)
+        if h is None:
+            return
+        state = h._impl
+        for prop in [p for p in message.updates if not hasattr(state, p)]:
+            del message.updates[prop]
+        if "value" in message.updates and type(state.value) is float:
+            message.updates["value"] = _as_float(message.updates["value"])
+
+    ws.unregister_handler(GuiUpdateMessage, gui_api._handle_gui_updates)
+    ws.register_handler(GuiUpdateMessage, check)
+    ws.register_handler(GuiUpdateMessage, gui_api._handle_gui_updates)
 
 
 def _from_browser(event) -> bool:
@@ -111,6 +129,7 @@ class Panels:
         gui.main_panel.dock_right()
         gui.main_panel.set_width(CONTROL_WIDTH)
         gui.add_html(KEY_GUARD)
+        guard_messages(gui)
         self.case = gui.add_dropdown(
             "Controller case",
             LAB_CASES,
@@ -122,13 +141,13 @@ class Panels:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Lab"):
             self.case_text = gui.add_markdown(self._case_text(s.case))
-            self.offset_left = _harden(
-                gui.add_slider("Left offset (N m)", -OFFSET_LIMIT, OFFSET_LIMIT, 0.05, s.offsets[0])
+            self.offset_left = gui.add_slider(
+                "Left offset (N m)", -OFFSET_LIMIT, OFFSET_LIMIT, 0.05, s.offsets[0]
             )
-            self.offset_right = _harden(
-                gui.add_slider("Right offset (N m)", -OFFSET_LIMIT, OFFSET_LIMIT, 0.05, s.offsets[1])
+            self.offset_right = gui.add_slider(
+                "Right offset (N m)", -OFFSET_LIMIT, OFFSET_LIMIT, 0.05, s.offsets[1]
             )
-            self.push_size = _harden(gui.add_slider("Push size (N)", 0.0, PUSH_LIMIT, 1.0, DEFAULT_PUSH))
+            self.push_size = gui.add_slider("Push size (N)", 0.0, PUSH_LIMIT, 1.0, DEFAULT_PUSH)
             push_fwd = gui.add_button("Push forward")
             push_back = gui.add_button("Push backward")
             self.scenario = gui.add_dropdown("Support change", ("none", *SCENARIOS), initial_value="none")
@@ -136,14 +155,14 @@ class Panels:
             reset = gui.add_button("Reset")
             self.pause = gui.add_button("Pause")
             self.step_btn = gui.add_button("Step 10 ms", disabled=True)
-            self.time_scale = _harden(gui.add_slider("Time scale", *TIME_SCALES, 0.05, 1.0))
+            self.time_scale = gui.add_slider("Time scale", *TIME_SCALES, 0.05, 1.0)
             self.pause_on_fall = gui.add_checkbox("Pause on fall", False)
         with tabs.add_tab("Gains"):
             ro.add_design()
             self.weights_text = gui.add_markdown(self._weights_text(s.case))
             lo, hi = LOG_WEIGHT_RANGE
-            self.q = [_harden(gui.add_slider(f"log10 Q {n}", lo, hi, 0.1, 0.0)) for n in Q_NAMES]
-            self.r = [_harden(gui.add_slider(f"log10 R {n}", lo, hi, 0.1, 0.0)) for n in ("1", "2")]
+            self.q = [gui.add_slider(f"log10 Q {n}", lo, hi, 0.1, 0.0) for n in Q_NAMES]
+            self.r = [gui.add_slider(f"log10 R {n}", lo, hi, 0.1, 0.0) for n in ("1", "2")]
             self.custom = gui.add_text("Custom K (8 numbers)", "468 185 0.001 -0.998 468 185 -0.998 0.001")
             use_custom = gui.add_button("Use custom K")
         with tabs.add_tab("Tour"):
@@ -160,9 +179,7 @@ class Panels:
                 "Fixed plot axes", False, hint="each plot at the feet's limits: cases compare by eye"
             )
             zoom = gui.add_dropdown("Force plate", tuple(PLATE_ZOOMS), initial_value="whole soles")
-            self.mag = _harden(
-                gui.add_slider("CoP magnification", *MAGNIFICATION, 1.0, self.scene.magnification)
-            )
+            self.mag = gui.add_slider("CoP magnification", *MAGNIFICATION, 1.0, self.scene.magnification)
             markers = gui.add_checkbox("CoP markers", True)
             arrows = gui.add_checkbox("Force arrows", True)
             figures = gui.add_checkbox("Left panel", True, hint="force plate, plots, gain map, compare")

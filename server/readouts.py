@@ -89,6 +89,7 @@ class Readouts:
         self._design_texts: tuple[DesignView, dict[str, str]] | None = None
         self._design_lock = threading.Lock()
         self.trail = PlateTrail(FEET)
+        self._trail_t = -1.0
         p = session.params
         self.A, self.B = plant(p.balance, 2)
         load = foot_load(p)
@@ -195,9 +196,8 @@ class Readouts:
 
         return (
             f'<div class="footlab-readout" style="font-size:15px;line-height:1.45">{foot("left")}<br>'
-            f"{foot('right')}<br>joint CoP {mm(f.cop_joint)} · θ = {f.theta * 1e3:+.3f} mrad<br>"
-            f"τ = {f.tau[0]:+.2f} / {f.tau[1]:+.2f} N m".replace("-", "−")
-            + "</div>"
+            f"{foot('right')}<br>joint CoP {mm(f.cop_joint)} · θ = {signed(f.theta * 1e3, 3)} mrad<br>"
+            f"τ = {signed(f.tau[0], 2)} / {signed(f.tau[1], 2)} N m</div>"
         )
 
     def events_text(self, session: LabSession) -> str:
@@ -265,7 +265,8 @@ class Readouts:
         for foot in FEET:
             ankle = f.poses[f"{foot}_foot"][0]
             lateral[foot] = (f.cop[foot], float(f.cop_world[foot][1] - ankle[1]))
-        if not f.fallen:
+        if not f.fallen and f.t != self._trail_t:  # paused: the trail holds still
+            self._trail_t = f.t
             self.trail.add(lateral)
         p = session.params
         svg = forceplate_svg(

@@ -125,6 +125,8 @@ def check_number(name: str, value, lo: float, hi: float, unit: str = "") -> floa
         v = float(value)
     except (TypeError, ValueError, OverflowError):
         raise FootlabError(f"{name} must be a number; got {shown(value)}") from None
+    if v != v:
+        raise FootlabError(f"{name} must be a number; got {shown(value)}")
     if not (math.isfinite(v) and lo <= v <= hi):
         u = f" {unit}" if unit else ""
         span = f"within ±{hi:g}{u}" if lo == -hi else f"from {lo:g} to {hi:g}{u}"

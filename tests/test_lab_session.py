@@ -5,15 +5,16 @@ one session."""
 from __future__ import annotations
 
 import json
+import math
 import threading
 import time
 
 import numpy as np
 import pytest
 
-from footlab.server.content import LESSONS, design_markdown, gain_map_svg
+from footlab.server.content import LESSONS, design_markdown, foot_load, lesson_text
 from footlab.server.scheduler import CapacityError, SessionRegistry
-from footlab.server.session import SERIES, LabSession, parse_gain
+from footlab.server.session import SERIES, UNITS, LabSession, check_number, parse_gain
 from footlab.sim.checks import FootlabError
 from footlab.sim.design import K_PAPER, design
 
@@ -98,7 +99,7 @@ def test_weights_use_the_cases_own_state_size(session):
 
 def test_out_of_range_weights_are_refused_and_k_is_kept(session):
     before = session.design.K.copy()
-    with pytest.raises(FootlabError, match=r"Q\[0\] must be from 1e-06 to 1e\+06; got 0.0"):
+    with pytest.raises(FootlabError, match=r"Q\[0\] must be from 1e-06 to 1e\+06; got 0$"):
         session.set_weights(Q=[0, 1, 1, 1])
     with pytest.raises(FootlabError, match="R diagonal must have 2 entries; got 1"):
         session.set_weights(R=[1])
@@ -112,20 +113,46 @@ def test_custom_gain_text_and_its_errors():
         FootlabError, match=r"K needs 8 numbers \(2 rows: theta, theta_dot, a_left, a_right\); got 3"
     ):
         parse_gain("1 2 3")
-    with pytest.raises(FootlabError, match="K must be numbers"):
+    with pytest.raises(FootlabError, match="K must be numbers; 'x' is not one"):
         parse_gain("1 2 3 4 5 6 7 x")
+    with pytest.raises(FootlabError, match="K must be 8 numbers; got 1000001 characters of text"):
+        parse_gain("1" * 1_000_001)
 
 
-def test_unstable_custom_gain_is_flagged_then_falls_and_is_reset(session):
+def test_an_unstable_custom_gain_falls_once_and_the_session_stops_until_reset(session):
     d = session.set_custom_gain(np.zeros((2, 4)))
     assert not d.stable and "unstable" in d.warning
     assert "UNSTABLE" in design_markdown(d)
-    session.advance(4000)  # the upright pendulum falls in ~1.5 s without feedback
+    for _ in range(200):  # 5 s in ticks: the upright pendulum falls in ~1.5 s without feedback
+        session.advance(25)
     notices = session.frame().notices
-    assert session.falls >= 1, "an uncontrolled biped must fall"
-    assert any(n.startswith("The biped fell") for n in notices), notices
-    session.advance(1000)  # auto-reset 0.5 s after the fall
-    assert any(e["kind"] == "reset" for e in session.events)
+    assert session.falls == 1, f"{session.falls} falls: it must stop at the first, not loop"
+    assert session.paused and "the controller is unstable" in session.stopped
+    assert any("Stopped: the controller is unstable" in n and "Press Reset" in n for n in notices), notices
+    assert not any(e["kind"] == "reset" for e in session.events), "no automatic reset"
+    assert session.frame().stopped == session.stopped
+    session.set_paused(False)  # Run after a stop resets first
+    assert session.stopped is None and not session.paused and session.events[-1]["kind"] == "reset"
+
+
+def test_a_removed_support_stops_after_the_first_fall_and_a_stable_design_resets_itself():
+    s = LabSession("rm")
+    s.set_scenario("removed_support", "right")
+    for _ in range(200):
+        s.advance(25)
+    assert s.falls == 1 and "cannot stand" in s.stopped, (s.falls, s.stopped)
+    s.reset()
+    assert s.stopped is None and not s.paused
+    s.set_scenario("none")
+    s.push(150.0)  # a stable design knocked over resets itself and carries on
+    for _ in range(200):
+        s.advance(25)
+    assert s.falls >= 1 and s.stopped is None and any(e["kind"] == "reset" for e in s.events)
+    s.set_pause_on_fall(True)
+    s.push(150.0)
+    for _ in range(200):
+        s.advance(25)
+    assert s.stopped == "pause on fall is on" and s.paused
 
 
 def test_sum_case_leaves_the_feet_apart_and_coupled_brings_them_together():
@@ -167,7 +194,7 @@ def test_pause_and_single_step(session):
 
 def test_time_scale_limits(session):
     session.set_time_scale(0.25)
-    with pytest.raises(FootlabError, match="time scale must be from 0.05 to 2; got 5.0"):
+    with pytest.raises(FootlabError, match="time scale must be from 0.05 to 2; got 5$"):
         session.set_time_scale(5)
     assert session.time_scale == 0.25
 
@@ -182,7 +209,7 @@ def test_push_and_scenarios(session):
     session.set_scenario("none")
     with pytest.raises(FootlabError, match="unknown scenario 'lava'"):
         session.set_scenario("lava")
-    with pytest.raises(FootlabError, match=r"push force must be within ±500 N; got 1000.0"):
+    with pytest.raises(FootlabError, match=r"push force must be within ±200 N; got 1000$"):
         session.push(1000)
 
 
@@ -193,40 +220,181 @@ def test_compare_runs_the_four_cases_on_the_linear_model(session):
     gap = res["sum"]["cop_left"][-1] - res["sum"]["cop_right"][-1]
     assert gap == pytest.approx(-0.5 / load, rel=0.05), "case 1: CoPs Δd / load apart (left behind)"
     assert abs(res["coupled"]["cop_left"][-1] - res["coupled"]["cop_right"][-1]) < 1e-5
-    assert abs(res["independent"]["cop_left"][-1]) > 0.05, "case 3's CoPs run off the feet"
+    for case in ("sum", "difference", "coupled"):
+        assert res[case]["leaves_foot"] is None
 
 
-def test_gain_map_places_each_case(session):
-    g = session.gain_map()
-    assert g["sum"][0] == pytest.approx(g["sum"][1])
-    assert g["independent"][1] == 0.0
-    assert g["coupled"][1] == pytest.approx(-0.998, abs=2e-3)
-    svg = gain_map_svg(g)
-    assert svg.startswith("<svg") and svg.count("<circle") == 6  # 5 cases and the ring
+def test_compare_cuts_case_3_where_a_cop_leaves_the_foot_at_the_time_of_eq_6(session):
+    """The torque difference of case 3 grows as Δd (1 + t_s (I2 - I1))^k (Eq. 6); each CoP
+    is half of it over the foot's load, so a CoP reaches an edge (L / 2) when it is load x L."""
+    p = session.params.linear_params()
+    st = design("independent", p).structure
+    k = math.log(p.foot_load(2) * p.foot_length / 0.5) / math.log(1 + p.ts * (st.I2 - st.I1))
+    r = session.compare()["independent"]
+    # within 20 ms: the sum's offset adds a common shift of ~2 mm to both CoPs
+    assert r["leaves_foot"] == pytest.approx(k * p.ts, abs=0.02), (r["leaves_foot"], k * p.ts)
+    assert r["foot"] in ("left", "right")
+    shown = np.concatenate([r["cop_left"], r["cop_right"]])
+    assert np.nanmax(np.abs(shown)) <= p.foot_length / 2, "no CoP beyond the foot is ever shown"
+    assert np.isnan(r["cop_left"][r["t"] > r["leaves_foot"]]).all()
 
 
-def test_export_csv_and_json(session):
-    session.advance(500)
+def test_settings_changes_are_events_once_each(session):
+    session.set_case("sum")
+    session.set_case("sum")  # no change: no event
+    session.set_offsets(0.0, -1.0)
+    for v in np.linspace(-1.0, -2.0, 20):  # a slider drag is one event
+        session.set_offsets(0.0, v)
+    session.push(15.0)
+    session.set_scenario("short_foot", "left")
+    session.set_weights(Q=[1, 1, 2, 1])
+    kinds = [e["kind"] for e in session.events]
+    assert kinds.count("case") == 1 and kinds.count("offsets") == 1 and kinds.count("push") == 1
+    assert kinds.count("scenario") == 1 and kinds.count("weights") == 1
+    ev = {e["kind"]: e for e in session.events}
+    assert ev["case"]["value"] == "sum" and ev["offsets"]["value"] == [0.0, -2.0]
+    assert ev["push"]["value"] == 15.0 and (ev["scenario"]["value"], ev["scenario"]["foot"]) == (
+        "short_foot",
+        "left",
+    )
+    assert session.support["left"] == pytest.approx((-0.02, 0.05)) and session.support["right"] == (
+        -0.05,
+        0.05,
+    )
+
+
+def test_a_scheduled_push_acts_at_its_time_and_shows_while_it_acts(session):
+    session.schedule_push(0.5, -30.0)
+    session.advance(499)
+    assert session.frame().push == 0.0
+    session.advance(2)
+    assert session.frame().push == -30.0 and session.sim.sensors().theta < 0.01
+    session.advance(300)
+    assert session.frame().push == -30.0, "a 0.1 s push stays in view for 0.5 s"
+    session.advance(300)
+    assert session.frame().push == 0.0 and session.sim.sensors().theta < 0, "pushed backward"
+
+
+def test_gui_numbers_are_checked_with_short_messages():
+    assert check_number("x", 3, 0, 5) == 3.0
+    for bad, msg in (
+        ("x" * 100, r"x must be a number; got 'xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx… \(102 characters\)"),
+        (10**400, "x must be a number; got 1000000000"),
+        (float("nan"), "x must be a number; got nan"),
+        (1e308, r"x must be from 0 to 5; got 1e\+308"),
+        ([1], r"x must be a number; got \[1\]"),
+    ):
+        with pytest.raises(FootlabError, match=msg):
+            check_number("x", bad, 0, 5)
+
+
+def test_export_carries_every_samples_settings_the_events_and_units(session):
+    for _ in range(20):  # 0.5 s in the scheduler's ticks
+        session.advance(25)
+    session.set_case("sum")
+    session.set_offsets(0.0, -1.0)
+    session.push(20.0)
+    for _ in range(20):
+        session.advance(25)
     name, body = session.export("csv")
     lines = body.decode().splitlines()
-    assert name.endswith(".csv") and lines[0].startswith("# footlab lab export; settings: ")
-    assert lines[1].split(",") == [*SERIES, "contact_left", "contact_right"]
-    assert len(lines) - 2 == len(session.history.view())
+    assert name.startswith("footlab-") and name.endswith("-coupled+sum-t0-1s.csv"), name
+    assert lines[0].startswith("# footlab lab export: run started ") and "cases coupled, sum" in lines[0]
+    assert lines[1].startswith("# settings now: ")
+    assert lines[2] == "# units: " + "; ".join(f"{k} [{v}]" for k, v in UNITS.items())
+    events = [ln for ln in lines if ln.startswith("# event")]
+    assert any('case (value="sum")' in e for e in events) and any("push" in e for e in events), events
+    header = next(ln for ln in lines if not ln.startswith("#"))
+    assert header.split(",") == [
+        *SERIES,
+        "contact_left",
+        "contact_right",
+        "case",
+        "offset_left",
+        "offset_right",
+        "push",
+        "scenario",
+    ]
+    rows = [ln.split(",") for ln in lines[lines.index(header) + 1 :]]
+    assert len(rows) == len(session.history.view())
+    cases = [r[9] for r in rows]
+    t = [float(r[0]) for r in rows]
+    switch = next(i for i, c in enumerate(cases) if c == "sum")
+    assert set(cases[:switch]) == {"coupled"} and set(cases[switch:]) == {"sum"}, "the case of each sample"
+    assert t[switch - 1] <= 0.5 < t[switch] <= 0.55, "the first sample after the switch"
+    assert any(float(r[12]) == 20.0 for r in rows) and rows[-1][11] == "-1"
     name, body = session.export("json")
     doc = json.loads(body)
-    assert doc["settings"]["case"] == "coupled" and doc["settings"]["offsets"]["right"] == -0.5
-    assert len(doc["series"]["t"]) == len(doc["series"]["cop_left"]) == len(doc["series"]["contact_left"])
+    assert doc["run"]["cases"] == ["coupled", "sum"] and doc["units"] == UNITS
+    assert doc["settings"]["case"] == "sum" and doc["settings"]["offsets"]["right"] == -1.0
+    assert len(doc["series"]["t"]) == len(doc["series"]["case"]) == len(doc["series"]["contact_left"])
+    assert [e["kind"] for e in doc["events"]].count("case") == 1
     with pytest.raises(FootlabError, match="export format must be csv or json; got 'xml'"):
         session.export("xml")
 
 
-def test_every_lesson_sets_up_valid_settings(session):
-    for les in LESSONS:
-        st = les["setup"]
-        session.set_case(st["case"])
-        session.set_offsets(*st["offsets"])
-        session.set_scenario(st["scenario"])
-        assert session.case == st["case"]
+def run_lesson(i: int, seconds: float) -> LabSession:
+    """Lesson ``i``'s setup as the Tour's button calls it, then ``seconds`` of sim time in ticks."""
+    s = LabSession(f"lesson{i}")
+    st = LESSONS[i]["setup"]
+    s.setup(st["case"], st["offsets"], st.get("scenario"), st.get("foot", "right"), st.get("push"))
+    for _ in range(int(seconds / 0.025)):
+        s.advance(25)
+    return s
+
+
+def test_lesson_1_leaves_the_feet_apart_by_the_offset_over_the_load():
+    """Case 1: the summed torque returns to zero, so the torques settle at ±Δd / 2 and each
+    CoP at ∓Δd / (2 load); the lesson's text promises the same numbers."""
+    s = run_lesson(0, 8.0)
+    load = foot_load(s.params)
+    want = (0.0 - (-2.0)) / (2 * load)
+    f = s.frame()
+    assert f.cop["left"] == pytest.approx(-want, rel=0.05) and f.cop["right"] == pytest.approx(want, rel=0.05)
+    assert abs(f.cop_joint) < 2e-4
+    assert f"{-want * 1e3:.1f}".replace("-", "−") in lesson_text(0, s.params)
+
+
+def test_lesson_2_leans_the_body_and_moves_both_cops_together():
+    """Case 2 equalises the torques; their sum keeps the offset: θ = Σd / (2P - m g l)."""
+    s = run_lesson(1, 8.0)
+    b, P = s.params.balance, s.design.P
+    theta = (0.0 - 2.0) / (2 * P - b.ml * b.g)
+    f = s.frame()
+    assert f.theta == pytest.approx(theta, rel=0.05)
+    assert abs(f.cop["left"] - f.cop["right"]) < 3e-4
+    assert f.cop_joint == pytest.approx(b.ml * b.g * theta / (2 * foot_load(s.params)), rel=0.05)
+    assert f"{theta * 1e3:.1f}".replace("-", "−") in lesson_text(1, s.params)
+
+
+def test_lesson_3_rocks_the_left_foot_onto_its_heel_and_the_right_onto_its_toe_in_5_s():
+    s = run_lesson(2, 5.0)
+    ev = {(e["kind"], e["foot"]): e["t"] for e in s.events if e["kind"] in ("toe_lift", "heel_lift")}
+    assert ("toe_lift", "left") in ev and ("heel_lift", "right") in ev, list(s.events)
+    z = max(abs(p) for p in design("independent", s.params.balance).structure.poles)
+    t_edge = s.params.balance.ts * math.log(2 * foot_load(s.params) * 0.05 / 0.5) / math.log(z)
+    assert ev[("toe_lift", "left")] == pytest.approx(t_edge, abs=0.5), "Eq. 6's growth to the edge"
+
+
+def test_lesson_4_brings_both_cops_to_the_ankle_despite_the_miscalibration():
+    s = run_lesson(3, 8.0)
+    f = s.frame()
+    assert abs(f.cop["left"]) < 3e-4 and abs(f.cop["right"]) < 3e-4 and abs(f.cop_joint) < 3e-4
+
+
+def test_lesson_5_puts_the_cut_foots_cop_on_its_shortened_heel():
+    s = run_lesson(4, 5.0)
+    edge = [e for e in s.events if e["kind"] == "edge"]
+    heel = -s.params.foot_length / 2 + 0.03
+    assert edge and edge[0]["foot"] == "left" and edge[0]["edge"] == "heel", list(s.events)
+    assert edge[0]["cop"] == pytest.approx(heel, abs=1e-3)
+    assert 3.0 <= edge[0]["t"] <= 4.0, "within a second of the lesson's push at 3 s"
+    assert s.falls == 0
+
+
+def test_lesson_6_falls_once_and_stops_with_its_reason():
+    s = run_lesson(5, 4.0)
+    assert s.falls == 1 and s.stopped is not None and "cannot stand" in s.stopped
 
 
 # -- registry: cap, cleanup, containment -----------------------------------------------------
@@ -262,19 +430,17 @@ def test_closing_sessions_frees_them_and_leaks_no_threads():
     assert wait_for(lambda: threading.active_count() <= base), "the scheduler outlived close_all"
 
 
-def test_sessions_run_in_real_time_and_report_rates():
+def test_sessions_report_their_rates():
+    """The registry reports each session's real-time factor and scene rate once it has a
+    second of history (how fast they are is for benchmarks/sessions.py, not this suite)."""
     reg = SessionRegistry(cap=2)
-    s = reg.open("rt")
+    reg.open("rt")
     try:
-        assert wait_for(lambda: reg.info()["sessions"][0]["real_time_factor"] is not None, timeout=4)
+        assert wait_for(lambda: reg.info()["sessions"][0]["real_time_factor"] is not None, timeout=10)
         info = reg.info()
         row = info["sessions"][0]
         assert info["count"] == 1 and info["cap"] == 2 and row["case"] == "coupled"
-        assert row["real_time_factor"] == pytest.approx(1.0, abs=0.1)
-        assert row["scene_rate"] >= 30, "the lab's target: scene updates at 30 Hz or more"
-        # Rates appear after more than 1 s of ticks on a fixed 31.25 ms beat: 32 ticks, 1.000 s
-        # of sim time (the stepping floors to whole 1 ms steps, so it may not be more).
-        assert s.sim.t >= 1.0
+        assert row["real_time_factor"] > 0 and row["scene_rate"] > 0
     finally:
         reg.close_all()
 

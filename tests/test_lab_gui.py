@@ -1,0 +1,234 @@
+"""The lab's GUI over its real WebSocket: a headless client (``lab_client``) sends what a
+browser's widgets send, with any value (as a student, or an attacker speaking viser's
+protocol, can), to the real viser server, the real Panels and the real MuJoCo session.
+
+Bad values never reach a traceback and are never echoed whole; a diverging K stops after
+one fall; the Tour's, Compare's, custom K's and Export's buttons do what they say."""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import re
+import time
+
+import numpy as np
+import pytest
+from lab_client import LabClient
+from live_server import free_port
+
+from footlab.server.lab import Lab
+from footlab.server.session import LabSession
+from footlab.sim.design import design
+
+BIG = 10 * 1024 * 1024  # a 10 MiB string
+MAX_MESSAGE = 400  # characters a notification may carry: enough for any message, never the input
+
+
+@pytest.fixture(scope="module")
+def lab():
+    lab = Lab(max_sessions=4, port=free_port())
+    yield lab
+    lab.stop()
+
+
+@pytest.fixture
+def tab(lab):
+    """(client, session) of one fresh headless tab."""
+    c = LabClient(lab.port)
+    c.widget("Controller case")
+    end = time.monotonic() + 20
+    while time.monotonic() < end and not lab.views:
+        time.sleep(0.05)
+    view = max(lab.views.values(), key=lambda v: v.client.client_id)
+    yield c, view.session
+    c.close()
+    end = time.monotonic() + 5
+    while time.monotonic() < end and view.session.sid in lab.registry.sids():
+        time.sleep(0.05)
+
+
+def wait_for(pred, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.05)
+    return pred()
+
+
+def no_traceback(caplog, capfd) -> None:
+    out, err = capfd.readouterr()
+    logged = "\n".join(r.getMessage() + (r.exc_text or "") for r in caplog.records)
+    for text in (out, err, logged):
+        assert "Traceback" not in text and "Task exception" not in text, text[:2000]
+        assert len(text) < 20_000, f"{len(text)} characters logged: the input was echoed"
+
+
+@pytest.mark.parametrize("value", [1e308, 9223372036854775807, float("nan"), "0.5", None, [1, 2]])
+def test_a_weight_beyond_its_slider_is_refused_with_a_short_message(tab, value, caplog, capfd):
+    caplog.set_level(logging.INFO)
+    c, s = tab
+    q = c.widget("log10 Q θ")
+    since = len(c.snapshot())
+    c.send(q, value)
+    notes = c.wait(lambda _: [n for n in c.notifications(since) if n["title"] == "Not applied"])
+    body = notes[0]["body"]
+    assert body.startswith("log10 Q θ must be") and len(body) < MAX_MESSAGE, body
+    assert s.Q == (1.0, 1.0, 1.0, 1.0), "a refused weight must not reach the design"
+    assert c.wait(lambda _: 0.0 in c.updates(q, "value", since)), (
+        "the slider is put back to the session's value"
+    )
+    no_traceback(caplog, capfd)
+
+
+def test_a_10_mib_string_as_a_slider_value_is_refused_and_not_logged(tab, caplog, capfd):
+    caplog.set_level(logging.INFO)
+    c, s = tab
+    since = len(c.snapshot())
+    c.set("Left offset (N m)", "x" * BIG)
+    notes = c.wait(lambda _: [n for n in c.notifications(since) if n["title"] == "Not applied"])
+    assert "left offset must be a number" in notes[0]["body"] and len(notes[0]["body"]) < MAX_MESSAGE
+    assert s.offsets == (0.0, -0.5)
+    no_traceback(caplog, capfd)
+
+
+def test_an_unknown_case_and_a_bad_k_text_are_not_echoed_whole(tab, caplog, capfd):
+    caplog.set_level(logging.INFO)
+    c, s = tab
+    since = len(c.snapshot())
+    c.set("Controller case", "z" * (4 * 1024 * 1024))
+    c.set("Custom K (8 numbers)", "1 " * (2 * 1024 * 1024))
+    c.set("Use custom K", True)
+    notes = c.wait(
+        lambda _: (
+            len([n for n in c.notifications(since) if n["title"] == "Not applied"]) >= 2
+            and c.notifications(since)
+        )
+    )
+    bodies = [n["body"] for n in notes if n["title"] == "Not applied"]
+    assert any(b.startswith("case must be one of sum,") and "(4194306 characters)" in b for b in bodies), bodies
+    assert any("K must be 8 numbers; got 4194304 characters" in b for b in bodies), bodies
+    assert all(len(b) < MAX_MESSAGE for b in bodies), [len(b) for b in bodies]
+    assert s.case == "coupled"
+    no_traceback(caplog, capfd)
+
+
+def test_a_diverging_custom_k_falls_once_and_stops_until_reset(tab):
+    c, s = tab
+    after = c.widget("Reset after the fall")
+    since = len(c.snapshot())
+    c.set("Custom K (8 numbers)", "0 0 0 0 0 0 0 0")
+    c.set("Use custom K", True)
+    assert wait_for(lambda: s.case == "custom", 5)
+    assert wait_for(lambda: s.stopped is not None, 10), "K = 0 cannot hold the upright pendulum"
+    assert "unstable" in s.stopped and s.paused
+    assert c.wait(lambda _: True in c.updates(after, "visible", since)), "a Reset button appears"
+    falls = s.falls
+    time.sleep(1.5)  # three auto-reset delays: a looping lab would have fallen again
+    assert s.falls == falls == 1, f"{s.falls} falls: the lab must stop at the first"
+    c.send(after, True)
+    assert wait_for(lambda: s.stopped is None and not s.paused, 5), "Reset ends the stop"
+
+
+def test_a_custom_k_typed_in_runs_as_typed(tab):
+    c, s = tab
+    c.set("Custom K (8 numbers)", "468 185 0.001 -0.998; 468, 185, -0.998, 0.001")
+    c.set("Use custom K", True)
+    assert wait_for(lambda: s.case == "custom", 5)
+    want = np.array([[468, 185, 0.001, -0.998], [468, 185, -0.998, 0.001]])
+    assert np.array_equal(s.sim.K, want), s.sim.K
+    assert any(e["kind"] == "custom_K" and e["value"] == want.tolist() for e in s.events)
+
+
+def test_the_tours_setup_button_runs_the_lessons_experiment(tab):
+    """Lesson 5 (the shortened foot): the button sets case, offsets and the cut, resets, and the
+    scheduled backward push drives the cut foot's CoP onto its shortened heel edge."""
+    c, s = tab
+    nxt = c.widget("Next lesson")
+    for _ in range(4):
+        c.send(nxt, True)
+    time.sleep(0.3)
+    c.set("Set up this experiment", True)
+    assert wait_for(lambda: s.case == "sum" and s.scenario is not None, 5), (s.case, s.scenario)
+    assert s.offsets == (0.0, -2.0) and (s.scenario.kind, s.scenario.foot) == ("short_foot", "left")
+    heel = -s.params.foot_length / 2 + s.scenario.heel_cut
+    edge = wait_for(lambda: [e for e in s.events if e["kind"] == "edge" and e["foot"] == "left"], 15)
+    assert edge and edge[0]["edge"] == "heel", list(s.events)
+    assert abs(edge[0]["cop"] - heel) < 1.5e-3, (
+        f"the left CoP {edge[0]['cop']} m should be at the cut heel {heel} m"
+    )
+    case = c.widget("Controller case")
+    assert "sum" in c.updates(case, "value"), "the case selector shows the lesson's case"
+
+
+def test_compare_reports_each_case_and_never_a_cop_beyond_the_foot(tab):
+    """Case 3 leaves the foot at the time Eq. 6 gives: the torque difference grows as
+    Δd (1 + t_s (I2 - I1))^k, and a CoP reaches an edge when it is load x foot length."""
+    c, s = tab
+    since = len(c.snapshot())
+    c.set("Compare the four cases", True)
+    texts = c.wait(lambda _: [t for t in c.texts(since) if "leaves the foot" in t], 30)
+    text = texts[-1]
+    params = s.params.linear_params()
+    st = design("independent", params).structure
+    z = 1 + params.ts * (st.I2 - st.I1)
+    load = params.foot_load(2)
+    k = math.log(load * params.foot_length / abs(s.offsets[0] - s.offsets[1])) / math.log(z)
+    want = k * params.ts
+    got = float(text.split("leaves the foot at ")[1].split(" s")[0])
+    assert abs(got - want) < 0.06, f"leaves at {got} s, Eq. 6 gives {want:.3f} s"
+    assert "(the linear model no longer applies)" in text
+    values = [float(v.replace("−", "-")) for v in re.findall(r"([−+]?\d+\.\d+) mm", text)]
+    assert values and max(abs(v) for v in values) <= params.foot_length / 2 * 1e3, text
+
+
+def test_export_downloads_the_run_with_its_events_and_units(tab):
+    c, s = tab
+    c.set("Controller case", "sum")
+    assert wait_for(lambda: s.case == "sum", 5)
+    c.set("Right offset (N m)", -1.0)
+    c.set("Push forward", True)
+    time.sleep(0.5)
+    since = len(c.snapshot())
+    c.set("Download CSV", True)
+    start = c.wait(lambda msgs: [m for m in msgs[since:] if m.get("type") == "FileTransferStartDownload"])[0]
+    parts = c.wait(
+        lambda msgs: (
+            (
+                p := [
+                    m
+                    for m in msgs
+                    if m.get("type") == "FileTransferPart" and m["transfer_uuid"] == start["transfer_uuid"]
+                ]
+            )
+            and len(p) == start["part_count"]
+            and p
+        )
+    )
+    body = b"".join(p["content"] for p in sorted(parts, key=lambda p: p["part_index"])).decode()
+    assert start["filename"].startswith("footlab-") and "coupled+sum" in start["filename"], start["filename"]
+    assert start["filename"].endswith("s.csv")
+    lines = body.splitlines()
+    assert any(ln.startswith("# units: t [s]; cop_left [m forward of the left ankle]") for ln in lines)
+    events = [ln for ln in lines if ln.startswith("# event")]
+    assert any('case (value="sum")' in ln for ln in events), events
+    assert any("offsets" in ln and "-1.0" in ln for ln in events), events
+    assert any("push" in ln and "value=20.0" in ln for ln in events), events
+    rows = list(csv.DictReader(ln for ln in lines if not ln.startswith("#")))
+    assert {r["case"] for r in rows} == {"coupled", "sum"}, "each sample says which case ran"
+    assert any(r["offset_right"] == "-1" for r in rows) and any(float(r["push"]) == 20.0 for r in rows)
+
+
+def test_lesson_setups_outside_the_gui_keep_the_session_valid():
+    """``LabSession.setup`` with each lesson's own setup (as the Tour's button calls it)."""
+    from footlab.server.content import LESSONS
+
+    s = LabSession("l")
+    for les in LESSONS:
+        st = les["setup"]
+        s.setup(st["case"], st["offsets"], st.get("scenario"), st.get("foot", "right"), st.get("push"))
+        assert s.case == st["case"] and s.offsets == tuple(st["offsets"])
+        assert (s.scenario is None) == (st.get("scenario") is None)
