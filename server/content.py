@@ -71,7 +71,7 @@ def lesson_text(i: int, params: BipedParams) -> str:
     mm = lambda v: signed(v * 1e3).lstrip("+")  # noqa: E731
     look = (
         "Look at the **Force plate** (left panel: each sole from above, its CoP as a dot) and at "
-        "the feet in 3D (markers on the soles; a foot turns yellow when its CoP is at an edge). "
+        "the feet in 3D (markers on the soles; a yellow bar marks the edge a foot's CoP has reached). "
     )
     b = params.balance
     if i == 0:
@@ -107,7 +107,7 @@ def lesson_text(i: int, params: BipedParams) -> str:
             "miscalibration.\n\n"
             f"{look}The dots run apart, blue back and orange forward, faster and faster (the torque "
             f"difference grows ×{z:.6f} per ms); at **~{t_edge:.1f} s** the left foot rocks onto its "
-            "heel and the right onto its toe (both turn yellow; events *toe_lift left*, *heel_lift right*). "
+            "heel and the right onto its toe (yellow bars at those edges; events *toe lifts left*, *heel lifts right*). "
             "Soon after the biped falls, and the lab stops: this design cannot stand for long.\n\n"
             "**Question:** the body dynamics see only the sum of the torques; what drives the difference?"
         )
@@ -126,9 +126,9 @@ def lesson_text(i: int, params: BipedParams) -> str:
         return (
             "The **left** sole is cut by 3 cm at the heel: its support now ends "
             f"{mm(heel)} mm behind the ankle (Force plate: the shaded region). Case 1 keeps the left CoP "
-            f"~{mm(-gap / 2)} mm from its ankle, {mm(-gap / 2 - heel)} mm from the cut edge.\n\n"
+            f"{mm(gap / 2)} mm behind its ankle, {mm(-gap / 2 - heel)} mm from the cut edge.\n\n"
             f"{look}At {delay:g} s the lab pushes the body backward by {-force:g} N: the left dot hits its "
-            "cut heel edge and the left foot turns yellow (event *edge left heel*).\n\n"
+            "cut heel edge, a yellow bar marks it (event *left CoP at its heel edge*).\n\n"
             "Now choose case **4 coupled**, press **Reset** (the cut stays) and **Push backward** "
             f"({-force:g} N): both CoPs start centred and the cut heel keeps a few mm to spare.\n\n"
             "**Question:** why does keeping each CoP centred make the biped more robust to losing support?"

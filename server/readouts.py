@@ -187,17 +187,17 @@ class Readouts:
     def readout_text(self, f: Frame) -> str:
         def foot(name: str) -> str:
             st = f.contact[name]
-            tag = {"flat": "flat", "air": "in the air"}.get(st, f"at its {st} edge")
+            tag = {"flat": "flat", "air": "in the air"}.get(st, f"{st} edge")
             style = f' style="color:{ROCKING_HEX};font-weight:bold"' if st in ("heel", "toe") else ""
             return (
                 f'<span style="color:{HEX[name]};font-weight:bold">■ {name} CoP {mm(f.cop[name])}</span> '
-                f"<span{style}>({tag})</span>"
+                f"<span{style}>{tag}</span>"
             )
 
         return (
-            f'<div class="footlab-readout" style="font-size:15px;line-height:1.45">{foot("left")}<br>'
-            f"{foot('right')}<br>joint CoP {mm(f.cop_joint)} · θ = {signed(f.theta * 1e3, 3)} mrad<br>"
-            f"τ = {signed(f.tau[0], 2)} / {signed(f.tau[1], 2)} N m</div>"
+            f'<div class="footlab-readout" style="font-size:15px;line-height:1.4">{foot("left")}<br>'
+            f"{foot('right')}<br>joint CoP {mm(f.cop_joint)} · θ {signed(f.theta * 1e3, 3)} mrad<br>"
+            f"τ {signed(f.tau[0], 2)} / {signed(f.tau[1], 2)} N m</div>"
         )
 
     def events_text(self, session: LabSession) -> str:

@@ -13,8 +13,8 @@ force arrow from it (1 m per ``GRF_SCALE`` N); the joint CoP is a dark disc. A C
 of a few mm would not move a marker visibly, so offsets are magnified near the ankle and
 compressed towards the edges (``marker_offset``): a marker is always on its own sole, and
 reaches the edge of the foot's support exactly when the CoP does. A foot whose CoP is at
-an edge of its support (it can only turn about it) is drawn in a strong yellow, a foot in
-the air in red. A push shows as an arrow at the height it acts.
+an edge of its support gets a strong yellow bar along that edge (the axis it can only turn
+about), a foot in the air turns red. A push shows as an arrow at the height it acts.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from footlab.server.session import Frame, LabSession
 from footlab.sim.biped import FEET, BipedParams, build
 
 GRF_SCALE = 500.0  # N per metre of arrow (a foot's quiet-stance load, ~140 N, is 0.28 m)
-FOOT_OPACITY, LEG_OPACITY, EDGE_OPACITY = 0.5, 0.35, 0.9
+FOOT_OPACITY, LEG_OPACITY, EDGE_OPACITY = 0.3, 0.25, 0.7
 # Display colours that differ from the model's: the feet in their own colours (light), and a
 # neutral torso, so that blue and orange mean the left and right foot only.
 FOOT_TINT = {"left": (150, 190, 225), "right": (250, 200, 150)}
@@ -38,7 +38,8 @@ TORSO = (120, 128, 138)
 DEFAULT_MAGNIFICATION = 20.0
 PUSH_COLOUR = (142, 68, 173)
 PUSH_ARROW = 0.5  # m: a push's arrow (its size is in its label)
-BEAD = 0.02  # m, radius of a CoP marker
+BEAD = 0.025  # m, radius of a CoP marker (the sole is 8 cm wide)
+EDGE_BAR = 0.012  # m, radius of the bar along the edge a foot rocks about
 # What moved less than this since it was last sent is not re-sent: a body's pose (m;
 # quaternion components, ~2x rad) and a CoP marker (m). A pixel of the default view is
 # ~3 mm at the feet, so these are a fraction of a pixel: nothing visible is lost, and a
@@ -165,6 +166,14 @@ class Scene:
             f: sc.add_icosphere(f"/markers/cop_{f}", radius=BEAD, color=COLOURS[f], position=(0, 0, BEAD))
             for f in FEET
         }
+        across = (math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0)  # a cylinder along y
+        width = float(self.session.params.foot_width)
+        self.edge_bars = {
+            f: sc.add_cylinder(
+                f"/markers/edge_{f}", radius=EDGE_BAR, height=width, color=ROCKING, wxyz=across, visible=False
+            )
+            for f in FEET
+        }
         self.joint_node = sc.add_cylinder(
             "/markers/cop_joint", radius=0.025, height=0.006, color=JOINT, position=(0, 0, 0.003)
         )
@@ -195,7 +204,11 @@ class Scene:
         )
         self.contact_labels = {  # each foot's CoP and state, beside it
             f: sc.add_label(
-                f"/markers/contact_{f}", "", position=(0.0, 0.0, 0.25), anchor="center-center", **big
+                f"/markers/contact_{f}",
+                "",
+                position=(0.0, 0.0, 0.25),
+                anchor="center-left" if f == "left" else "center-right",
+                **big,
             )
             for f in FEET
         }
@@ -203,7 +216,7 @@ class Scene:
     def mag_text(self) -> str:
         if self.magnification <= 1:
             return "CoP markers true to scale"
-        return f"CoP markers ×{self.magnification:g} near the ankle, compressed to the sole's edge"
+        return f"CoP markers ×{self.magnification:g} near the ankle, to scale at the edges"
 
     def set_magnification(self, value: float) -> None:
         self.magnification = float(value)
@@ -213,7 +226,7 @@ class Scene:
     def set_label_scale(self, scale: float) -> None:
         """Scene labels ``scale`` times their size (the Large text option)."""
         self.label_scale = float(scale)
-        for lab in (self.mag_label, self.push_label, *self.contact_labels.values()):
+        for lab in (self.push_label, *self.contact_labels.values()):
             lab.font_screen_scale = LABEL_SCALE * self.label_scale
 
     def sole_segments(self) -> np.ndarray:
@@ -284,7 +297,7 @@ class Scene:
                 end = [x + tip[0], y + tip[1], 0.006 + tip[2]]
                 if self._changed(f"grf_{foot}.pts", [x, y, *end], 2e-3):
                     put((self.arrows[foot], "points", np.array([[[x, y, 0.006], end]])))
-            self._show_contact(foot, f.contact[foot], ankle, put)
+            self._show_contact(foot, f.contact[foot], ankle, (heel, toe), put)
             if self._frames % LABEL_EVERY == 0:
                 self._foot_label(foot, cop, f.contact[foot], put)
         joint_on = math.isfinite(f.cop_joint) and self.show_markers
@@ -326,16 +339,24 @@ class Scene:
             put((node, "visible", on))
 
     def _label_at(self, foot: str, ankle: np.ndarray) -> tuple[float, float, float]:
-        """Outward of each foot and at two heights: the two labels never overlap on screen."""
+        """Beside each foot, on its outer side (the labels grow outward: neither covers a foot)."""
         side = 1.0 if foot == "left" else -1.0
-        return (float(ankle[0]), float(ankle[1] + side * 0.16), 0.30 if foot == "left" else 0.12)
+        return (float(ankle[0]), float(ankle[1] + side * 0.07), 0.04)
 
-    def _show_contact(self, foot: str, state: str, ankle: np.ndarray, put: Put) -> None:
+    def _show_contact(self, foot: str, state: str, ankle: np.ndarray, support, put: Put) -> None:
+        """A foot in the air turns red; a foot at an edge gets a strong yellow bar along that
+        edge, the axis it can only turn about (its marker stays visible in its own colour)."""
         if state != self._contact[foot]:
             self._contact[foot] = state
-            rgb = {"flat": self.foot_rgb[foot], "air": AIRBORNE}.get(state, ROCKING)
-            put((self.foot_geoms[foot], "color", rgb))
-            put((self.foot_geoms[foot], "opacity", FOOT_OPACITY if state == "flat" else EDGE_OPACITY))
+            air = state == "air"
+            put((self.foot_geoms[foot], "color", AIRBORNE if air else self.foot_rgb[foot]))
+            put((self.foot_geoms[foot], "opacity", EDGE_OPACITY if air else FOOT_OPACITY))
+        edge = state in ("heel", "toe")
+        self._set_visible(self.edge_bars[foot], f"bar_{foot}.v", edge, put)
+        if edge:
+            x = float(ankle[0] + (support[0] if state == "heel" else support[1]))
+            if self._changed(f"bar_{foot}.p", [x, float(ankle[1])], 1e-3):
+                put((self.edge_bars[foot], "position", np.array([x, ankle[1], EDGE_BAR])))
         if self._changed(f"label_{foot}.p", ankle.tolist(), 0.01):
             put((self.contact_labels[foot], "position", self._label_at(foot, ankle)))
 

@@ -41,7 +41,10 @@ class LabClient:
 
     def __init__(self, port: int) -> None:
         self.ws = connect(
-            f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=20
+            f"ws://127.0.0.1:{port}",
+            subprotocols=[f"viser-v{viser.__version__}"],
+            max_size=None,
+            open_timeout=20,
         )
         self.messages: list[dict] = []
         self._lock = threading.Lock()
@@ -90,7 +93,9 @@ class LabClient:
 
     def send(self, uuid: str, value) -> None:
         """What a widget sends when the student changes it (a button: value True)."""
-        self.ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}}))
+        self.ws.send(
+            msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}})
+        )
 
     def set(self, label: str, value) -> None:
         self.send(self.widget(label), value)

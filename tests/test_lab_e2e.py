@@ -1,23 +1,36 @@
 """The lab in a real browser: Debian's chromium, driven by playwright, against the real app,
 the real viser server behind the /lab/ proxy and the real MuJoCo sessions.
 
-Load the landing page, open the lab, see the 3D canvas and the GUI, change the case and an
-offset from the page and see the server-side session change; a second tab is a second,
-independent session; closing it frees it. A screenshot is saved in test-artifacts/.
+- Load the landing page, open the lab, change the case and an offset from the page and see
+  the server-side session change; a second tab is a second session; closing it frees it.
+- At 1366 x 768 and 1920 x 1080: the default view and each case's view are screenshots in
+  test-artifacts/, checked automatically: the biped's projected extent (the camera the browser
+  reports, the model's geometry) lies inside the canvas, and the canvas is what the panels
+  leave free; each foot's CoP colour is on the feet in 3D and in the Force plate; the case
+  selector, status and readout stay in view whichever tab is open; no console errors.
+- Each Tour lesson's "Set up this experiment", then what the lesson promises, read from the
+  page (the readout, the event log, the status line).
+- Arrow keys on a focused slider move the slider, not the camera.
+
+One browser and one app for the module; pages run side by side where they can.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import tempfile
 import time
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 from live_server import live_server
 
 from footlab.server.app import create_app
+from footlab.server.camera import View, geom_corners, project
+from footlab.server.content import LESSONS
 from footlab.server.lab import LabConfig
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -32,6 +45,8 @@ ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
+SIZES = ((1366, 768), (1920, 1080))
+COLOURS = {"left": (31, 119, 180), "right": (255, 127, 14)}
 
 pytestmark = [
     pytest.mark.browser,
@@ -63,9 +78,10 @@ def control(page, label: str):
     return page.locator(f"[id='{lab.get_attribute('for')}']")
 
 
-def test_lab_in_a_real_browser():
+@pytest.fixture(scope="module")
+def lab_app():
     sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
-    app = create_app(lab=LabConfig(max_sessions=4))
+    app = create_app(lab=LabConfig(max_sessions=6))
     with live_server(app) as base, sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
             tempfile.mkdtemp(prefix="footlab-chromium-"),
@@ -74,49 +90,306 @@ def test_lab_in_a_real_browser():
             viewport={"width": 1400, "height": 900},
         )
         try:
-            page = ctx.new_page()
-            page.goto(base + "/")
-            page.get_by_role("link", name="Open the lab").click()
-            page.wait_for_url("**/lab/")
-            page.locator("canvas").first.wait_for(timeout=30_000)
-            case = control(page, "Controller case")
-            row = poll(lambda: sessions(base)["sessions"])
-            assert len(row) == 1 and row[0]["case"] == "coupled", row
-            first = row[0]["id"]
-
-            case.click()
-            page.get_by_role("option", name="sum", exact=True).click()
-            got = poll(lambda: [s for s in sessions(base)["sessions"] if s["case"] == "sum"])
-            assert got, f"the page's case change did not reach the session: {sessions(base)}"
-
-            thumb = control(page, "Right offset").locator('[role="slider"]')
-            assert float(thumb.get_attribute("aria-valuenow")) == -0.5, "the paper's -0.5 N m by default"
-            thumb.focus()
-            for _ in range(20):  # 20 steps of 0.05 N m: -0.5 -> +0.5
-                thumb.press("ArrowRight")
-            got = poll(lambda: [s for s in sessions(base)["sessions"] if abs(s["offsets"][1] - 0.5) < 1e-6])
-            assert got, f"the page's offset did not reach the sim: {sessions(base)}"
-            t0 = got[0]["sim_time"]
-            assert poll(lambda: sessions(base)["sessions"][0]["sim_time"] > t0 + 0.5), "the sim must run on"
-
-            # A second tab: its own session, untouched by the first tab's settings.
-            other = ctx.new_page()
-            other.goto(base + "/lab/")
-            control(other, "Controller case")
-            rows = poll(lambda: len(sessions(base)["sessions"]) == 2 and sessions(base)["sessions"])
-            assert rows, "a second tab must get a second session"
-            second = next(s for s in rows if s["id"] != first)
-            assert second["case"] == "coupled" and second["offsets"] == [0.0, -0.5]
-            assert next(s for s in rows if s["id"] == first)["case"] == "sum"
-
-            page.bring_to_front()
-            time.sleep(1.0)  # a few scene updates after the changes
-            ARTIFACTS.mkdir(exist_ok=True)
-            page.screenshot(path=str(ARTIFACTS / "lab-e2e.png"))
-
-            other.close()
-            assert poll(lambda: len(sessions(base)["sessions"]) == 1, timeout=5.0), (
-                "a closed tab frees its session"
-            )
+            yield app, base, ctx
         finally:
             ctx.close()
+
+
+class Tab:
+    """A lab page, its console errors, and its server-side view (Scene, Panels, session)."""
+
+    def __init__(self, app, base: str, ctx, size: tuple[int, int]) -> None:
+        self.app, self.size = app, size
+        before = set(app.state.lab.views)
+        self.page = ctx.new_page()
+        self.page.set_viewport_size({"width": size[0], "height": size[1]})
+        self.errors: list[str] = []
+        self.page.on("console", lambda m: m.type == "error" and self.errors.append(m.text))
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.page.goto(base + "/lab/")
+        self.page.locator("canvas").first.wait_for(timeout=30_000)
+        control(self.page, "Controller case")
+        self.view = poll(
+            lambda: next((v for k, v in app.state.lab.views.items() if k not in before), None), 20
+        )
+        assert self.view is not None, "the page got no lab session"
+        self.session = self.view.session
+        # Headless chromium renders WebGL in software, and viser says so in a notification over
+        # the canvas; a lecturer's browser has a GPU. Close it so the screenshots show the scene.
+        close = self.page.locator(".mantine-Notification-root button")
+        if poll(lambda: close.count() > 0, 5):
+            close.first.click()
+
+    def camera(self) -> tuple[View, int, int]:
+        c = self.view.client.camera
+        view = View(tuple(c.position), tuple(c.look_at), float(c.fov), tuple(c.up_direction))
+        return view, int(c.image_width), int(c.image_height)
+
+    def framed(self) -> bool:
+        """The browser's camera is the preset the server set (the view is settled)."""
+        v = self.view.panels._view
+        if v is None:
+            return False
+        view, w, h = self.camera()
+        return (w, h) == self.view.panels._canvas and np.allclose(view.position, v[1].position, atol=1e-3)
+
+    def rect(self, selector: str) -> dict:
+        loc = self.page.locator(selector).first
+        loc.wait_for(timeout=10_000)
+        return loc.bounding_box()
+
+    def shot(self, name: str) -> np.ndarray:
+        from PIL import Image
+
+        ARTIFACTS.mkdir(exist_ok=True)
+        path = ARTIFACTS / f"lab-{self.size[0]}-{name}.png"
+        self.page.screenshot(path=str(path))
+        return np.asarray(Image.open(path).convert("RGB")).astype(int)
+
+
+def colour_pixels(img: np.ndarray, box: tuple[float, float, float, float], rgb) -> int:
+    """Pixels of ``rgb``'s hue (within 15°), strongly saturated, inside ``box`` (x0, y0, x1, y1).
+    By hue, not RGB distance: the scene's lighting shades a marker darker or lighter, and the
+    feet's pale tints (saturation below 0.45) do not count."""
+    import colorsys
+
+    x0, y0, x1, y1 = (int(round(v)) for v in box)
+    crop = img[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)].reshape(-1, 3) / 255.0
+    if not len(crop):
+        return 0
+    mx, mn = crop.max(1), crop.min(1)
+    sat = np.where(mx > 0, (mx - mn) / np.maximum(mx, 1e-9), 0)
+    r, g, b = crop.T
+    d = np.maximum(mx - mn, 1e-9)
+    hue = np.where(mx == r, ((g - b) / d) % 6, np.where(mx == g, (b - r) / d + 2, (r - g) / d + 4)) * 60
+    h0 = colorsys.rgb_to_hsv(*(np.array(rgb) / 255.0))[0] * 360
+    near = np.abs((hue - h0 + 180) % 360 - 180) < 15
+    return int((near & (sat > 0.45) & (mx > 0.3)).sum())
+
+
+def check_view(tab: Tab, img: np.ndarray, what: str) -> None:
+    """The whole biped inside the canvas; the canvas between the panels; markers' colours."""
+    view, w, h = tab.camera()
+    canvas = tab.rect("canvas")
+    assert (round(canvas["width"]), round(canvas["height"])) == (w, h), (canvas, w, h)
+    left = tab.page.get_by_role("tab", name="Force plate").bounding_box()
+    right = tab.page.locator('label:has-text("Controller case")').first.bounding_box()
+    assert left["x"] + left["width"] <= canvas["x"] + 1, "the left panel must not cover the canvas"
+    assert right["x"] >= canvas["x"] + canvas["width"] - 1, "the control panel must not cover the canvas"
+    m, d = tab.session.sim.model, tab.session.sim.data
+    px, z = project(geom_corners(m, d, "body"), view, w, h)
+    assert (z > 0).all() and px.min() >= 0 and px[:, 0].max() <= w and px[:, 1].max() <= h, (
+        f"{what}: the biped spans x {px[:, 0].min():.0f}..{px[:, 0].max():.0f}, y {px[:, 1].min():.0f}.."
+        f"{px[:, 1].max():.0f} of a {w} x {h} canvas"
+    )
+    for j, foot in enumerate(("left", "right")):
+        feet, _ = project(geom_corners(m, d, "feet")[8 * j : 8 * j + 8], view, w, h)
+        x0, y0 = feet.min(0) + (canvas["x"], canvas["y"]) - 6
+        x1, y1 = feet.max(0) + (canvas["x"], canvas["y"]) + 6
+        n = colour_pixels(img, (x0, y0, x1, y1), COLOURS[foot])
+        assert n >= 20, (
+            f"{what}: {foot} foot at ({x0:.0f}, {y0:.0f})-({x1:.0f}, {y1:.0f}): {n} pixels of its CoP colour"
+        )
+    # The Force plate's CoP dots, read in one go: its SVG is replaced at the plot rate.
+    dots = tab.page.evaluate(
+        "[...document.querySelectorAll(\"svg[viewBox^='0 0 400'] circle[r='7']\")]"
+        ".map(c => { const b = c.getBoundingClientRect(); return [b.x, b.y, b.width, b.height]; })"
+    )
+    assert len(dots) == 2, f"{what}: {len(dots)} CoP dots on the Force plate"
+    for foot, (x, y, bw, bh) in zip(("left", "right"), dots):
+        n = colour_pixels(img, (x, y, x + bw, y + bh), COLOURS[foot])
+        assert n >= 0.3 * bw * bh, f"{what}: the Force plate's {foot} dot has {n} pixels of its colour"
+
+
+def test_lab_in_a_real_browser(lab_app):
+    app, base, ctx = lab_app
+    page = ctx.new_page()
+    try:
+        page.goto(base + "/")
+        page.get_by_role("link", name="Open the lab").click()
+        page.wait_for_url("**/lab/")
+        page.locator("canvas").first.wait_for(timeout=30_000)
+        case = control(page, "Controller case")
+        row = poll(lambda: sessions(base)["sessions"])
+        assert len(row) == 1 and row[0]["case"] == "coupled", row
+        first = row[0]["id"]
+
+        case.click()
+        page.get_by_role("option", name="sum", exact=True).click()
+        got = poll(lambda: [s for s in sessions(base)["sessions"] if s["case"] == "sum"])
+        assert got, f"the page's case change did not reach the session: {sessions(base)}"
+
+        thumb = control(page, "Right offset").locator('[role="slider"]')
+        assert float(thumb.get_attribute("aria-valuenow")) == -0.5, "the paper's -0.5 N m by default"
+        thumb.focus()
+        for _ in range(20):  # 20 steps of 0.05 N m: -0.5 -> +0.5
+            thumb.press("ArrowRight")
+        got = poll(lambda: [s for s in sessions(base)["sessions"] if abs(s["offsets"][1] - 0.5) < 1e-6])
+        assert got, f"the page's offset did not reach the sim: {sessions(base)}"
+        t0 = got[0]["sim_time"]
+        assert poll(lambda: sessions(base)["sessions"][0]["sim_time"] > t0 + 0.5), "the sim must run on"
+
+        other = ctx.new_page()
+        other.goto(base + "/lab/")
+        control(other, "Controller case")
+        rows = poll(lambda: len(sessions(base)["sessions"]) == 2 and sessions(base)["sessions"])
+        assert rows, "a second tab must get a second session"
+        second = next(s for s in rows if s["id"] != first)
+        assert second["case"] == "coupled" and second["offsets"] == [0.0, -0.5]
+        assert next(s for s in rows if s["id"] == first)["case"] == "sum"
+        other.close()
+        assert poll(lambda: len(sessions(base)["sessions"]) == 1, timeout=5.0), (
+            "a closed tab frees its session"
+        )
+    finally:
+        page.close()
+        poll(lambda: not sessions(base)["sessions"], 5)
+
+
+def test_views_and_cases_at_a_projectors_resolutions(lab_app):
+    """One page, resized from 1366 x 768 to 1920 x 1080 (the view is framed again for the new
+    canvas); at each size the default view, then each paper case after ~8 s of sim time (at
+    twice real time); case 3 when both feet rock (~3.4 s), since one lifts soon after and the
+    biped falls and the lab stops."""
+    app, base, ctx = lab_app
+    tab = Tab(app, base, ctx, SIZES[0])
+    s = tab.session
+    try:
+        for size in SIZES:
+            tab.size = size
+            tab.page.set_viewport_size({"width": size[0], "height": size[1]})
+            assert poll(lambda: tab.framed() and tab.camera()[1:] == tuple(tab.view.panels._canvas), 15), size
+            tab.page.get_by_role("tab", name="Lab").click()
+            s.setup("coupled", (0.0, -0.5))
+            time.sleep(1.5)
+            check_view(tab, tab.shot("default"), f"{size} default")
+            in_view(tab)
+            for case, seconds in (("sum", 8.0), ("difference", 8.0), ("independent", None), ("coupled", 8.0)):
+                control(tab.page, "Controller case").click()
+                tab.page.get_by_role("option", name=case, exact=True).click()
+                assert poll(lambda case=case: s.case == case, 5), case
+                s.set_time_scale(2.0)
+                s.reset()
+                t0 = s.sim.t
+                if seconds is None:  # case 3: the moment both feet rock, before one lifts
+                    rocking = {"left": "heel", "right": "toe"}
+                    assert poll(lambda r=rocking: s.frame().contact == r, 30), (case, s.frame().contact)
+                else:
+                    assert poll(lambda t0=t0, seconds=seconds: s.sim.t >= t0 + seconds, 30), (
+                        case,
+                        s.sim.t - t0,
+                    )
+                s.set_paused(True)
+                time.sleep(0.8)  # the last frames reach the page
+                check_view(tab, tab.shot(case), f"{size} {case} at {s.sim.t - t0:.1f} s")
+                s.set_paused(False)
+        assert not tab.errors, f"console errors {tab.errors}"
+    finally:
+        tab.page.close()
+
+
+TOP = """() => {
+  const r = e => { if (!e) return null; const b = e.getBoundingClientRect(); return [b.y, b.y + b.height]; };
+  return {
+    case: r([...document.querySelectorAll('label')].find(l => l.textContent.includes('Controller case'))),
+    status: r([...document.querySelectorAll('p')].find(p => p.textContent.startsWith('t = '))),
+    readout: r(document.querySelector('.footlab-readout')),
+  };
+}"""
+
+
+def in_view(tab: Tab) -> None:
+    """The case selector, status and readout in view with every tab of the control panel."""
+    for name in ("Lab", "Gains", "Tour", "Display", "Export"):
+        tab.page.get_by_role("tab", name=name).click()
+        time.sleep(0.3)
+        top = poll(lambda: (t := tab.page.evaluate(TOP)) and all(t.values()) and t, 5)  # read in one go
+        for what, span in top.items():
+            assert span and span[0] >= 0 and span[1] <= tab.size[1], (
+                f"{tab.size} {name} tab: {what} at {span}"
+            )
+    tab.page.get_by_role("tab", name="Lab").click()
+
+
+PROMISES = {  # what each lesson's text says happens, read from the page
+    0: ("readout", lambda text, s: re.search(r"left CoP −7\.\d+ mm.*right CoP \+7\.\d+ mm", text, re.S)),
+    1: (
+        "readout",
+        lambda text, s: abs(s.frame().cop["left"] - s.frame().cop["right"]) < 5e-4 and "θ −5.9" in text,
+    ),
+    2: (
+        "events",
+        lambda text, s: "left toe lifts (on its heel)" in text and "right heel lifts (on its toe)" in text,
+    ),
+    3: ("readout", lambda text, s: max(abs(v) for v in s.frame().cop.values()) < 5e-4),
+    4: ("events", lambda text, s: "left CoP at its heel edge" in text),
+    5: ("status", lambda text, s: "Stopped:" in text and "cannot stand" in text),
+}
+WITHIN = {0: 8.0, 1: 8.0, 2: 5.0, 3: 8.0, 4: 5.0, 5: 4.0}  # s of sim time
+
+
+def test_each_lesson_sets_up_its_experiment_and_the_promise_shows(lab_app):
+    app, base, ctx = lab_app
+    tab = Tab(app, base, ctx, SIZES[0])
+    page, s = tab.page, tab.session
+    s.set_time_scale(2.0)  # the lessons' seconds are sim time: twice as fast as the lecture
+    try:
+        page.get_by_role("tab", name="Tour").click()
+        for i, les in enumerate(LESSONS):
+            assert poll(lambda les=les: page.get_by_text(les["title"]).count() > 0, 5), les["title"]
+            page.get_by_role("button", name="Set up this experiment").click()
+            st = les["setup"]
+            assert poll(lambda st=st: s.case == st["case"] and s.offsets == tuple(st["offsets"]), 5), (
+                i,
+                s.case,
+            )
+            t0 = s.sim.t
+            where, promise = PROMISES[i]
+
+            def text(where=where) -> str:
+                if where == "readout":
+                    return page.locator(".footlab-readout").first.inner_text()
+                if where == "events":
+                    return page.locator("p", has_text="Events (sim time)").first.inner_text()
+                return page.locator("p", has_text=re.compile(r"^t = ")).first.locator("xpath=..").inner_text()
+
+            def kept(promise=promise, text=text, t0=t0, i=i) -> bool:
+                return bool(promise(text(), s)) or s.sim.t > t0 + WITHIN[i] + 1.0
+
+            assert poll(kept, 30) and promise(text(), s), (
+                f"lesson {i + 1}: {text()!r} at t = {s.sim.t - t0:.1f} s"
+            )
+            assert s.sim.t <= t0 + WITHIN[i] + 1.0, f"lesson {i + 1}'s promise took {s.sim.t - t0:.1f} s"
+            tab.shot(f"lesson-{i + 1}")
+            page.get_by_role("button", name="Next lesson").click()
+        assert not tab.errors, tab.errors
+    finally:
+        page.close()
+
+
+def test_arrow_keys_on_a_slider_move_the_slider_not_the_camera(lab_app):
+    app, base, ctx = lab_app
+    tab = Tab(app, base, ctx, SIZES[0])
+    page = tab.page
+    try:
+        assert poll(tab.framed, 15)
+        before = np.array(tab.camera()[0].position)
+        thumb = control(page, "Push size").locator('[role="slider"]')
+        thumb.focus()
+        for _ in range(4):
+            thumb.press("ArrowRight")
+        assert poll(lambda: float(thumb.get_attribute("aria-valuenow")) == 24.0, 5), (
+            "the slider steps 20 -> 24 N"
+        )
+        time.sleep(0.8)
+        assert np.allclose(tab.camera()[0].position, before, atol=1e-3), "the arrows turned the camera"
+        # The same keys on the page (nothing focused) still turn the camera: the check can fail.
+        page.evaluate("document.activeElement && document.activeElement.blur()")
+        page.keyboard.down("ArrowRight")
+        time.sleep(0.4)
+        page.keyboard.up("ArrowRight")
+        assert poll(lambda: not np.allclose(tab.camera()[0].position, before, atol=1e-2), 5), (
+            "keys on the page move the view"
+        )
+    finally:
+        page.close()

@@ -109,7 +109,9 @@ def test_an_unknown_case_and_a_bad_k_text_are_not_echoed_whole(tab, caplog, capf
         )
     )
     bodies = [n["body"] for n in notes if n["title"] == "Not applied"]
-    assert any(b.startswith("case must be one of sum,") and "(4194306 characters)" in b for b in bodies), bodies
+    assert any(b.startswith("case must be one of sum,") and "(4194306 characters)" in b for b in bodies), (
+        bodies
+    )
     assert any("K must be 8 numbers; got 4194304 characters" in b for b in bodies), bodies
     assert all(len(b) < MAX_MESSAGE for b in bodies), [len(b) for b in bodies]
     assert s.case == "coupled"
