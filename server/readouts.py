@@ -333,7 +333,10 @@ class Readouts:
             lo, hi = plots.extent(*ys)
             ax = plots.axis(lo, hi, min_half, fixed if self.fixed_axes else None, self._axes.get(key))
             self._axes[key] = ax
-            opts = plots.options(ax, unit, self.font, limits[key])
-            for prop in ("scales", "axes", "padding"):
-                self.put_if_changed(handle, prop, f"{key}.{prop}", opts[prop], put)
+            opt_key = (ax, limits[key], self.font)
+            if self._texts.get(f"{key}.opts") != opt_key:  # new options only when the axis moved
+                self._texts[f"{key}.opts"] = opt_key
+                opts = plots.options(ax, unit, self.font, limits[key])
+                for prop in ("scales", "axes", "padding"):
+                    self.put_if_changed(handle, prop, f"{key}.{prop}", opts[prop], put)
             put((handle, "data", (t, *ys)))
