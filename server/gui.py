@@ -35,14 +35,12 @@ from footlab.server.session import (
     TIME_SCALES,
     Frame,
     LabSession,
-    check_number,
     clip,
-    shown,
 )
 from footlab.sim.biped import FEET
-from footlab.sim.checks import FootlabError
+from footlab.sim.checks import FootlabError, check_choice, check_range
 from footlab.sim.design import CASES, native, weight_shapes
-from footlab.sim.mujoco_sim import SCENARIOS
+from footlab.sim.disturbances import SCENARIOS
 
 log = logging.getLogger("footlab.lab")
 
@@ -272,13 +270,12 @@ class Panels:
 
     # -- checks ----------------------------------------------------------------------------
     @staticmethod
-    def _value(handle, name: str, lo: float, hi: float) -> float:
-        return check_number(name, handle.value, lo, hi)
+    def _value(handle, name: str, lo: float, hi: float, unit: str = "") -> float:
+        return check_range(name, handle.value, lo, hi, unit)
 
     @staticmethod
     def _choice(value, choices, name: str):
-        if not isinstance(value, str) or value not in choices:
-            raise FootlabError(f"{name} must be one of {', '.join(choices)}; got {shown(value)}")
+        value = check_choice(name, value, choices)
         return choices[value] if isinstance(choices, dict) else value
 
     # -- callback bodies ------------------------------------------------------------------
@@ -329,12 +326,12 @@ class Panels:
         self._show_design()
 
     def _set_offsets(self) -> None:
-        left = self._value(self.offset_left, "left offset", -OFFSET_LIMIT, OFFSET_LIMIT)
-        right = self._value(self.offset_right, "right offset", -OFFSET_LIMIT, OFFSET_LIMIT)
+        left = self._value(self.offset_left, "left offset", -OFFSET_LIMIT, OFFSET_LIMIT, "N m")
+        right = self._value(self.offset_right, "right offset", -OFFSET_LIMIT, OFFSET_LIMIT, "N m")
         self.session.set_offsets(left, right)
 
     def _push(self, sign: int) -> None:
-        self.session.push(sign * self._value(self.push_size, "push size", 0.0, PUSH_LIMIT))
+        self.session.push(sign * self._value(self.push_size, "push size", 0.0, PUSH_LIMIT, "N"))
 
     def _set_weights(self) -> None:
         lo, hi = LOG_WEIGHT_RANGE

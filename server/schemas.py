@@ -9,9 +9,12 @@ are the ones users see. Responses are plain dicts built from ``sim`` dataclasses
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
+
+import msgspec
+import numpy as np
+import orjson
 
 from pydantic import (
     AfterValidator,
@@ -27,9 +30,10 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from footlab.sim.design import CASES, Design
-from footlab.sim.linear_sim import MAX_STEPS, Push
-from footlab.sim.mujoco_sim import SCENARIOS, Scenario
+from footlab.sim.checks import FootlabError
+from footlab.sim.design import CASES, STRUCTURE_FIELDS, BatchGroup, Design
+from footlab.sim.disturbances import SCENARIOS, Push, Scenario
+from footlab.sim.linear_sim import MAX_STEPS
 from footlab.sim.params import BalanceParams
 
 MAX_BATCH = 1000  # designs per POST /api/design/batch
@@ -138,9 +142,15 @@ def _at_most_max_batch(items: Any) -> Any:
     return items
 
 
+DESIGN_FIELDS = ("case", "feet", "params", "states", "K", "native", "poles", "hidden", "stable", "structure")
+
+
 class BatchRequest(_Strict):
     items: Annotated[list[BatchItem], BeforeValidator(_at_most_max_batch)] = Field(
         description=f"at most {MAX_BATCH} design requests"
+    )
+    fields: list[Literal[DESIGN_FIELDS]] | None = Field(  # type: ignore[valid-type]
+        None, description="keys of each design in the results (default: all)"
     )
 
 
@@ -252,8 +262,25 @@ class ItemErrorOut(BaseModel):
     error: str
 
 
+class DesignFieldsOut(BaseModel):
+    """A design with only the ``fields`` a batch asked for."""
+
+    case: str | None = None
+    feet: int | None = None
+    params: dict[str, float] | None = None
+    states: list[str] | None = None
+    K: list[list[float]] | None = None
+    native: NativeOut | None = None
+    poles: list[tuple[float, float]] | None = None
+    hidden: list[bool] | None = None
+    stable: bool | None = None
+    structure: StructureOut | None = None
+
+
 class BatchOut(BaseModel):
-    results: list[DesignOut | ItemErrorOut] = Field(description='a design or {"error": ...}, in order')
+    results: list[DesignOut | ItemErrorOut | DesignFieldsOut] = Field(
+        description='a design (only the keys in `fields`, if given) or {"error": ...}, in order'
+    )
 
 
 class SummaryOut(BaseModel):
@@ -274,8 +301,10 @@ class SimulateOut(BaseModel):
     series: dict[str, list[Float]] = Field(description="t, theta, tau_left, ..., decimated to max_points")
 
 
-def design_response(d: Design) -> dict:
-    """The JSON of POST /api/design for one ``sim.design.Design``."""
+def design_response(d: Design, fields: list[str] | None = None) -> dict:
+    """The JSON of POST /api/design for one ``sim.design.Design`` (only ``fields``, if given)."""
+    if fields is not None:
+        return {k: v for k, v in design_response(d).items() if k in fields}
     s = d.structure
     return {
         "case": d.case,
@@ -305,15 +334,64 @@ def design_response(d: Design) -> dict:
     }
 
 
-def finite(obj: Any) -> Any:
-    """``obj`` with every non-finite float replaced by None: JSON has no NaN or Infinity."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite(v) for v in obj]
-    return obj
+def group_responses(g: BatchGroup, fields: list[str] | None = None) -> list[dict | str]:
+    """``design_response`` of every row of a ``sim.design.BatchGroup`` (only ``fields``, if
+    given), or the reason of a row LQR could not solve. Built from whole columns (one
+    ``tolist`` each), the same dicts to the bit as ``design_response(g.design(j))``."""
+    t = g.table
+    K, Kn = t.K.tolist(), t.native_K.tolist()
+    Q = [None] * len(t) if g.Q is None else g.Q.tolist()
+    R = [None] * len(t) if g.R is None else g.R.tolist()
+    if t.structure is None:  # not analysed (design_groups(analyse=False)): no poles to give
+        poles = hidden = stable = cc = [None] * len(t)
+        st = dict.fromkeys(STRUCTURE_FIELDS, [None] * len(t))
+    else:
+        poles = np.stack([t.poles.real, t.poles.imag], axis=-1).tolist()
+        hidden, stable = t.hidden.tolist(), t.stable.tolist()
+        st = {k: t.structure[k].tolist() for k in STRUCTURE_FIELDS}
+        cc = [None if c != c else c for c in st["cross_coupling"]]  # NaN: I1 = 0
+    out: list[dict | str] = []
+    for j, p in enumerate(g.params):
+        if t.errors[j]:
+            out.append(t.errors[j])
+            continue
+        d = {
+            "case": t.case,
+            "feet": t.feet,
+            "params": p.to_dict(),
+            "states": t.states,
+            "K": K[j],
+            "native": {"states": t.native_states, "K": Kn[j], "Q": Q[j], "R": R[j]},
+            "poles": poles[j],
+            "hidden": hidden[j],
+            "stable": stable[j],
+            "structure": {
+                "P": st["P"][j],
+                "D": st["D"][j],
+                "I1": st["I1"][j],
+                "I2": st["I2"][j],
+                "cross_coupling": cc[j],
+                "symmetric": st["symmetric"][j],
+                "stability_margin": st["stability_margin"][j],
+                "spectral_radius": st["spectral_radius"][j],
+            },
+        }
+        out.append(d if fields is None else {k: v for k, v in d.items() if k in fields})
+    return out
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):  # not C-contiguous: orjson takes only those as they are
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
+def dumps(obj: Any) -> bytes:
+    """Compact JSON by orjson: every non-finite float as null (JSON has no NaN or Infinity),
+    numpy arrays and scalars as numbers, non-ASCII text as UTF-8."""
+    return orjson.dumps(obj, default=_plain, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def _where(loc: tuple) -> str:
@@ -343,3 +421,139 @@ def validation_message(errors: list[dict], whole: str = "the request body, sent 
             msg += f"; got {given!r}"
         lines.append(f"{_where(loc)}: {msg}" if loc else msg)
     return "; ".join(lines)
+
+
+# --- POST /api/design/table: one case, many designs, as columns ---------------------------
+# Parsed by msgspec straight into typed, strictly checked lists (no strings or booleans for
+# numbers, no NaN, no unknown fields; faster than an untyped parse, checks included: see the
+# README's Dependencies), then handed to numpy. Answered by orjson, which writes numpy arrays
+# as they are and NaN as null.
+
+MAX_TABLE = 100_000  # designs per POST /api/design/table
+MAX_TABLE_BODY = 64 << 20  # bytes: 100,000 rows with full per-row Q and R fit
+TABLE_FIELDS = ("K", "native_K", "stable", "poles", "hidden", "structure")
+TABLE_PARAMS = ("ml", "inertia", "g", "ts")
+
+
+class _TableParams(msgspec.Struct, forbid_unknown_fields=True):
+    ml: float | list[float] | None = None
+    inertia: float | list[float] | None = None
+    g: float | list[float] | None = None
+    ts: float | list[float] | None = None
+
+
+class _TableBody(msgspec.Struct, forbid_unknown_fields=True):
+    case: str = "coupled"
+    feet: int = 2
+    params: _TableParams | None = None
+    Q: list[list[float | list[float]]] | None = None  # [n][n] or [N][n][n]
+    R: list[list[float | list[float]]] | None = None
+    Q_diag: list[float | list[float]] | None = None  # [n] or [N][n]
+    R_diag: list[float | list[float]] | None = None
+    fields: list[str] | None = None
+
+
+_table_decoder = msgspec.json.Decoder(_TableBody)
+
+
+def _rows_of(value, item_depth: int) -> int:
+    """Rows of a column as sent: 1 for a single item (applied to all), else its length."""
+    depth, v = 0, value
+    while isinstance(v, list) and v:
+        depth, v = depth + 1, v[0]
+    return len(value) if depth > item_depth else 1
+
+
+def parse_table(body: bytes) -> tuple[dict, list[str], int]:
+    """(``sim.design.design_table`` keyword arguments, fields asked for, rows) of a table
+    request body; raises ``FootlabError`` naming what is wrong (a 422)."""
+    if not body.strip():
+        raise FootlabError("the request body, sent as application/json, must be a JSON object (e.g. {})")
+    try:
+        req = _table_decoder.decode(body)
+    except msgspec.ValidationError as e:
+        text = str(e)
+        msg, _, where = text.partition(" - at `$")
+        if msg.startswith("Object contains unknown field `"):
+            name = ".".join(filter(None, (where.rstrip("`").lstrip("."), msg.split("`")[1])))
+            raise FootlabError(
+                f"{name}: Extra inputs are not permitted (a table takes case, feet, params with "
+                f"{', '.join(TABLE_PARAMS)}, Q, R, Q_diag, R_diag and fields)"
+            ) from None
+        if not where:
+            if text.startswith("Expected `object`"):
+                raise FootlabError(
+                    "the request body, sent as application/json, must be a JSON object (e.g. {})"
+                ) from None
+            raise FootlabError(msg) from None
+        raise FootlabError(f"{where.rstrip('`').lstrip('.')}: {msg}") from None
+    except msgspec.DecodeError as e:
+        raise FootlabError(f"invalid JSON body: {e}") from None
+    fields = list(TABLE_FIELDS) if req.fields is None else req.fields
+    unknown = [f for f in fields if f not in TABLE_FIELDS]
+    if unknown:
+        raise FootlabError(f"fields: unknown field {unknown[0]!r}; choose from {', '.join(TABLE_FIELDS)}")
+    params = req.params or _TableParams()
+    kwargs = {k: getattr(params, k) for k in TABLE_PARAMS}
+    kwargs |= {"Q": req.Q, "R": req.R, "Q_diag": req.Q_diag, "R_diag": req.R_diag}
+    rows = max(
+        [_rows_of(v, 0) for k, v in kwargs.items() if k in TABLE_PARAMS and v is not None]
+        + [
+            _rows_of(v, 1 if k.endswith("_diag") else 2)
+            for k, v in kwargs.items()
+            if k not in TABLE_PARAMS and v is not None
+        ],
+        default=1,
+    )
+    return {"case": req.case, "feet": req.feet, **kwargs}, fields, rows
+
+
+class TableRequest(BaseModel):
+    """The body of POST /api/design/table (documentation; the route parses it with msgspec)."""
+
+    model_config = ConfigDict(extra="forbid")
+    case: str = Field("coupled", description=f"one of {', '.join(CASES)}, for every row")
+    feet: int = Field(2, description="number of collinear feet (cases sum, independent, coupled)")
+    params: dict[Literal["ml", "inertia", "g", "ts"], float | list[float]] = Field(
+        default_factory=dict,
+        description="each a number for every row or a list of N (kg m, kg m^2, m/s^2, s; default Table I)",
+    )
+    Q: list[list[float]] | list[list[list[float]]] | None = Field(
+        None, description="state weight: one [n][n] for every row, or [N][n][n]"
+    )
+    R: list[list[float]] | list[list[list[float]]] | None = Field(
+        None, description="input weight: one [m][m] for every row, or [N][m][m]"
+    )
+    Q_diag: list[float] | list[list[float]] | None = Field(None, description="diagonal of Q: [n] or [N][n]")
+    R_diag: list[float] | list[list[float]] | None = Field(None, description="diagonal of R: [m] or [N][m]")
+    fields: list[Literal["K", "native_K", "stable", "poles", "hidden", "structure"]] | None = Field(
+        None, description="columns of the answer (default: all); count, states and errors always come"
+    )
+
+
+class TableStructureOut(BaseModel):
+    P: list[float | None]
+    D: list[float | None]
+    I1: list[float | None]
+    I2: list[float | None]
+    cross_coupling: list[float | None] = Field(description="|I2| / |I1|; null when I1 = 0")
+    symmetric: list[bool | None]
+    stability_margin: list[float | None]
+    spectral_radius: list[float | None]
+
+
+class TableOut(BaseModel):
+    case: str
+    feet: int
+    count: int = Field(description="N, the number of rows")
+    states: list[str] = Field(description="the common state [theta, theta_dot, a_left, a_right]")
+    native_states: list[str]
+    K: list[list[list[float]] | None] | None = Field(
+        None, description="[N][feet][feet+2]; null rows: see errors"
+    )
+    native_K: list[list[list[float]] | None] | None = None
+    stable: list[bool | None] | None = None
+    poles: list[list[tuple[float, float]] | None] | None = Field(None, description="[N][n] of [re, im]")
+    hidden: list[list[bool] | None] | None = None
+    structure: TableStructureOut | None = None
+    errors: list[str | None] = Field(description="per row: null, or why it has no design")

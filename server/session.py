@@ -37,10 +37,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from footlab.sim.biped import FEET, BipedParams
-from footlab.sim.checks import DesignError, FootlabError, check_matrix
+from footlab.sim.checks import DesignError, FootlabError, check_choice, check_matrix, check_range
+from footlab.sim.contact import CONTACT_STATES
 from footlab.sim.design import Design, design, from_gains, weight_shapes
-from footlab.sim.linear_sim import DEFAULT_OFFSETS, simulate
-from footlab.sim.mujoco_sim import CONTACT_STATES, SCENARIOS, BipedSim, Scenario
+from footlab.sim.disturbances import DEFAULT_OFFSETS, SCENARIOS, Scenario
+from footlab.sim.linear_sim import simulate
+from footlab.sim.mujoco_sim import BipedSim
 
 log = logging.getLogger("footlab.lab")
 
@@ -114,26 +116,6 @@ def clip(text: str, limit: int = 300) -> str:
     return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
 
 
-def check_number(name: str, value, lo: float, hi: float, unit: str = "") -> float:
-    """``value`` as a finite float within [lo, hi], or ``FootlabError`` naming ``name``.
-
-    Every number a GUI sends passes through here before use: a browser (or anything
-    speaking its protocol) can send any JSON value for any widget."""
-    try:
-        if isinstance(value, str) and len(value) > 64:
-            raise ValueError
-        v = float(value)
-    except (TypeError, ValueError, OverflowError):
-        raise FootlabError(f"{name} must be a number; got {shown(value)}") from None
-    if v != v:
-        raise FootlabError(f"{name} must be a number; got {shown(value)}")
-    if not (math.isfinite(v) and lo <= v <= hi):
-        u = f" {unit}" if unit else ""
-        span = f"within ±{hi:g}{u}" if lo == -hi else f"from {lo:g} to {hi:g}{u}"
-        raise FootlabError(f"{name} must be {span}; got {v:g}")
-    return v
-
-
 @dataclass(frozen=True)
 class DesignView:
     """What the GUI shows of the active controller."""
@@ -198,9 +180,7 @@ class Ring:
 
 
 def _check_case(case) -> str:
-    if case not in LAB_CASES:
-        raise FootlabError(f"unknown case {shown(case)}; choose one of {', '.join(LAB_CASES)}")
-    return case
+    return check_choice("case", case, LAB_CASES)
 
 
 def _check_weights(name: str, values, n: int) -> tuple[float, ...]:
@@ -211,7 +191,7 @@ def _check_weights(name: str, values, n: int) -> tuple[float, ...]:
     if len(values) != n:
         raise FootlabError(f"{name} diagonal must have {n} entries; got {len(values)}")
     lo, hi = WEIGHT_RANGE
-    return tuple(check_number(f"{name}[{i}]", x, lo, hi) for i, x in enumerate(values))
+    return tuple(check_range(f"{name}[{i}]", x, lo, hi) for i, x in enumerate(values))
 
 
 def parse_gain(text: str) -> np.ndarray:
@@ -278,7 +258,7 @@ class LabSession:
         self.time_scale = 1.0
         self.created = time.monotonic()
         self.started = time.time()  # wall clock: the export's file name
-        self.sim = BipedSim(self.params, design(case, self.params.balance), self.offsets)
+        self.sim = BipedSim(self.params, design(case, self.params.balance).K, self.offsets, case=case)
         self.design = _view(design(case, self.params.balance))
         half = self.params.foot_length / 2
         self.support: dict[str, tuple[float, float] | None] = dict.fromkeys(FEET, (-half, half))
@@ -323,7 +303,7 @@ class LabSession:
         except DesignError as e:
             self.design = replace(self.design, warning=f"cannot design: {e}")
             return self.design
-        self.sim.set_controller(d)
+        self.sim.set_controller(d.K, d.case)
         if case != self.case:
             self._note("case", value=case)
         self.case = case
@@ -359,7 +339,7 @@ class LabSession:
     def set_offsets(self, left: float, right: float) -> None:
         with self.lock:
             vals = [
-                check_number(f"{name} offset", v, -OFFSET_LIMIT, OFFSET_LIMIT, "N m")
+                check_range(f"{name} offset", v, -OFFSET_LIMIT, OFFSET_LIMIT, "N m")
                 for name, v in (("left", left), ("right", right))
             ]
             self.sim.set_offsets(vals)
@@ -370,7 +350,7 @@ class LabSession:
     def push(self, force: float, duration: float = PUSH_DURATION) -> None:
         """A horizontal push at the body's CoM height: ``force`` N, + forward."""
         with self.lock:
-            force = check_number("push force", force, -PUSH_LIMIT, PUSH_LIMIT, "N")
+            force = check_range("push force", force, -PUSH_LIMIT, PUSH_LIMIT, "N")
             self._push_now(force, duration)
 
     def _push_now(self, force: float, duration: float = PUSH_DURATION) -> None:
@@ -382,8 +362,8 @@ class LabSession:
     def schedule_push(self, delay: float, force: float) -> None:
         """A push of ``force`` N, ``delay`` s of sim time from now (a lesson's experiment)."""
         with self.lock:
-            force = check_number("push force", force, -PUSH_LIMIT, PUSH_LIMIT, "N")
-            delay = check_number("push delay", delay, 0.0, WINDOW, "s")
+            force = check_range("push force", force, -PUSH_LIMIT, PUSH_LIMIT, "N")
+            delay = check_range("push delay", delay, 0.0, WINDOW, "s")
             self._scheduled.append((self.sim.t + delay, force))
             self._scheduled.sort()
 
@@ -394,12 +374,8 @@ class LabSession:
                 self.sim.set_scenario(None)
                 changed, self.scenario = self.scenario is not None, None
             else:
-                if kind not in SCENARIOS:
-                    raise FootlabError(
-                        f"unknown scenario {shown(kind)}; choose none or one of {', '.join(SCENARIOS)}"
-                    )
-                if foot not in FEET:
-                    raise FootlabError(f"scenario foot must be left or right; got {shown(foot)}")
+                check_choice("scenario", kind, ("none", *SCENARIOS))
+                check_choice("scenario foot", foot, FEET)
                 sc = Scenario(kind, foot=foot)
                 self.sim.set_scenario(sc)
                 changed, self.scenario = sc != self.scenario, sc
@@ -458,7 +434,7 @@ class LabSession:
 
     def set_time_scale(self, scale: float) -> None:
         with self.lock:
-            scale = check_number("time scale", scale, *TIME_SCALES)
+            scale = check_range("time scale", scale, *TIME_SCALES)
             if scale != self.time_scale:
                 self._note("time_scale", value=scale)
             self.time_scale = scale
@@ -698,8 +674,7 @@ class LabSession:
         """(filename, content) of the recorded series (up to the last minute), the settings
         in force at every sample, the events in that span and the settings now. The file is
         named for the run: its start, the cases it covers and its span of sim time."""
-        if fmt not in ("csv", "json"):
-            raise FootlabError(f"export format must be csv or json; got {shown(fmt)}")
+        check_choice("export format", fmt, ("csv", "json"))
         with self.lock:
             a = self.history.view()
             settings = self.settings()

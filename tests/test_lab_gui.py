@@ -90,7 +90,7 @@ def test_a_10_mib_string_as_a_slider_value_is_refused_and_not_logged(tab, caplog
     since = len(c.snapshot())
     c.set("Left offset (N m)", "x" * BIG)
     notes = c.wait(lambda _: [n for n in c.notifications(since) if n["title"] == "Not applied"])
-    assert "left offset must be a number" in notes[0]["body"] and len(notes[0]["body"]) < MAX_MESSAGE
+    assert notes[0]["body"] == "left offset must be finite and from -20 to 20 N m; got nan", notes[0]["body"]
     assert s.offsets == (0.0, -0.5)
     no_traceback(caplog, capfd)
 
@@ -109,9 +109,7 @@ def test_an_unknown_case_and_a_bad_k_text_are_not_echoed_whole(tab, caplog, capf
         )
     )
     bodies = [n["body"] for n in notes if n["title"] == "Not applied"]
-    assert any(b.startswith("case must be one of sum,") and "(4194306 characters)" in b for b in bodies), (
-        bodies
-    )
+    assert any(b.startswith("unknown case 'zzz") and b.endswith("'robot', 'custom'") for b in bodies), bodies
     assert any("K must be 8 numbers; got 4194304 characters" in b for b in bodies), bodies
     assert all(len(b) < MAX_MESSAGE for b in bodies), [len(b) for b in bodies]
     assert s.case == "coupled"

@@ -14,8 +14,8 @@ import pytest
 
 from footlab.server.content import LESSONS, design_markdown, foot_load, lesson_text
 from footlab.server.scheduler import CapacityError, SessionRegistry
-from footlab.server.session import SERIES, UNITS, LabSession, check_number, parse_gain
-from footlab.sim.checks import FootlabError
+from footlab.server.session import SERIES, UNITS, LabSession, parse_gain
+from footlab.sim.checks import FootlabError, check_range
 from footlab.sim.design import K_PAPER, design
 
 
@@ -52,7 +52,7 @@ def test_default_offsets_are_the_papers_miscalibration(session):
 
 
 def test_bad_offsets_are_refused_with_the_limit_and_leave_the_sim_alone(session):
-    with pytest.raises(FootlabError, match=r"right offset must be within ±20 N m; got inf"):
+    with pytest.raises(FootlabError, match=r"right offset must be finite and from -20 to 20 N m; got inf"):
         session.set_offsets(0.0, float("inf"))
     with pytest.raises(FootlabError, match="left offset must be a number; got 'x'"):
         session.set_offsets("x", 0.0)
@@ -75,7 +75,7 @@ def test_case_switch_is_live_and_gives_each_cases_structure(session):
 
 
 def test_unknown_case_is_refused_by_name(session):
-    with pytest.raises(FootlabError, match="unknown case 'alternate'; choose one of sum, difference"):
+    with pytest.raises(FootlabError, match="unknown case 'alternate'; choose one of 'sum', 'difference'"):
         session.set_case("alternate")
     assert session.case == "coupled"
 
@@ -99,7 +99,7 @@ def test_weights_use_the_cases_own_state_size(session):
 
 def test_out_of_range_weights_are_refused_and_k_is_kept(session):
     before = session.design.K.copy()
-    with pytest.raises(FootlabError, match=r"Q\[0\] must be from 1e-06 to 1e\+06; got 0$"):
+    with pytest.raises(FootlabError, match=r"Q\[0\] must be finite and from 1e-06 to 1e\+06; got 0.0$"):
         session.set_weights(Q=[0, 1, 1, 1])
     with pytest.raises(FootlabError, match="R diagonal must have 2 entries; got 1"):
         session.set_weights(R=[1])
@@ -194,7 +194,7 @@ def test_pause_and_single_step(session):
 
 def test_time_scale_limits(session):
     session.set_time_scale(0.25)
-    with pytest.raises(FootlabError, match="time scale must be from 0.05 to 2; got 5$"):
+    with pytest.raises(FootlabError, match="time scale must be finite and from 0.05 to 2; got 5.0$"):
         session.set_time_scale(5)
     assert session.time_scale == 0.25
 
@@ -209,7 +209,7 @@ def test_push_and_scenarios(session):
     session.set_scenario("none")
     with pytest.raises(FootlabError, match="unknown scenario 'lava'"):
         session.set_scenario("lava")
-    with pytest.raises(FootlabError, match=r"push force must be within ±200 N; got 1000$"):
+    with pytest.raises(FootlabError, match=r"push force must be finite and from -200 to 200 N; got 1000.0$"):
         session.push(1000)
 
 
@@ -276,16 +276,17 @@ def test_a_scheduled_push_acts_at_its_time_and_shows_while_it_acts(session):
 
 
 def test_gui_numbers_are_checked_with_short_messages():
-    assert check_number("x", 3, 0, 5) == 3.0
+    """The one checker (sim.checks.check_range) on what a browser may send."""
+    assert check_range("x", 3, 0, 5) == 3.0
     for bad, msg in (
-        ("x" * 100, r"x must be a number; got 'xxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxxx… \(102 characters\)"),
-        (10**400, "x must be a number; got 1000000000"),
-        (float("nan"), "x must be a number; got nan"),
-        (1e308, r"x must be from 0 to 5; got 1e\+308"),
+        ("x" * 10_000_000, r"x must be a number; got 'x{36}\.\.\.$"),
+        (10**400, r"x must be a number; got 10{36}\.\.\.$"),
+        (float("nan"), "x must be finite and from 0 to 5; got nan"),
+        (1e308, r"x must be finite and from 0 to 5; got 1e\+308"),
         ([1], r"x must be a number; got \[1\]"),
     ):
         with pytest.raises(FootlabError, match=msg):
-            check_number("x", bad, 0, 5)
+            check_range("x", bad, 0, 5)
 
 
 def test_export_carries_every_samples_settings_the_events_and_units(session):
@@ -329,7 +330,7 @@ def test_export_carries_every_samples_settings_the_events_and_units(session):
     assert doc["settings"]["case"] == "sum" and doc["settings"]["offsets"]["right"] == -1.0
     assert len(doc["series"]["t"]) == len(doc["series"]["case"]) == len(doc["series"]["contact_left"])
     assert [e["kind"] for e in doc["events"]].count("case") == 1
-    with pytest.raises(FootlabError, match="export format must be csv or json; got 'xml'"):
+    with pytest.raises(FootlabError, match="unknown export format 'xml'; choose one of 'csv', 'json'"):
         session.export("xml")
 
 
