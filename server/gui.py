@@ -471,13 +471,12 @@ class Panels:
 
     def _weights_text(self, case: str) -> str:
         if case in ("robot", "custom"):
-            return f"Case *{case}* has fixed gains: Q and R do not apply (their sliders are off)."
+            return f"*{case}* has fixed gains: Q and R do not apply."
         nat = native(case)
-        n, m = weight_shapes(case)
+        m = weight_shapes(case)[1]
         states = ", ".join(STATE_LABELS.get(x, x) for x in nat.states)
         return (
-            f"Q and R diagonals (log10) of case *{case}*'s own design: its state is ({states}) and it has "
-            f"{m} input{'s' if m > 1 else ''}; the other sliders do not apply to it and are off."
+            f"log10 Q, R of *{case}*'s own design ({states}; {m} input{'s' if m > 1 else ''}); unused: off."
         )
 
     def _sync_weights(self) -> None:

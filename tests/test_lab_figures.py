@@ -18,7 +18,7 @@ from footlab.server import gains
 from footlab.server.camera import PRESETS, View, frame, geom_corners, inside, project
 from footlab.server.content import MAP_C, MAP_LIM, gain_map_svg
 from footlab.server.forceplate import PX_PER_MM, PlateTrail, forceplate_svg
-from footlab.server.plots import axis, extent, nice_step, options
+from footlab.server.plots import axis, extent, options
 from footlab.server.scene import marker_offset
 from footlab.server.session import LabSession
 from footlab.sim.design import design
