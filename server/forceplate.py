@@ -80,7 +80,7 @@ def _background(foot_length: float, foot_width: float, support: tuple, zoom: flo
     L = _layout(foot_length, zoom, font)
     s, cy, clip_h = L.s, L.cy, L.clip_h
     half_len = foot_length / 2
-    sw = foot_width * 1e3 * PX_PER_MM  # a sole's width at zoom 1; wider zooms are clipped
+    sw = foot_width * 1e3 * PX_PER_MM  # a sole's width at zoom 1 (a zoom is clipped to its half)
 
     def Y(fwd: float) -> float:
         return cy - fwd * s
@@ -88,16 +88,20 @@ def _background(foot_length: float, foot_width: float, support: tuple, zoom: flo
     p = [
         f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {WIDTH} {L.H:.0f}" width="100%" '
         f'style="font: {font}px sans-serif">',
-        f'<defs><clipPath id="fp-clip"><rect x="0" y="{cy - clip_h / 2:.1f}" width="{WIDTH}" '
-        f'height="{clip_h:.1f}"/></clipPath>'
-        '<pattern id="fp-cut" width="6" height="6" patternUnits="userSpaceOnUse" patternTransform="rotate(45)">'
+        "<defs>"
+        + "".join(
+            f'<clipPath id="fp-clip-{f}"><rect x="{cx - WIDTH / 4 + 2:.1f}" y="{cy - clip_h / 2:.1f}" '
+            f'width="{WIDTH / 2 - 4:.1f}" height="{clip_h:.1f}"/></clipPath>'
+            for f, cx in CENTRES.items()
+        )
+        + '<pattern id="fp-cut" width="6" height="6" patternUnits="userSpaceOnUse" patternTransform="rotate(45)">'
         '<line x1="0" y1="0" x2="0" y2="6" stroke="#bbb" stroke-width="2"/></pattern></defs>',
         f'<line x1="4" y1="{cy:.1f}" x2="{WIDTH - 4}" y2="{cy:.1f}" stroke="#999" stroke-dasharray="5 4"/>',
         f'<text x="{WIDTH / 2:.0f}" y="{cy + font + 12:.1f}" text-anchor="middle" fill="#777">ankles</text>',
     ]
     for (f, cx), sup in zip(CENTRES.items(), support):
-        p.append('<g clip-path="url(#fp-clip)">')
-        w = min(sw * zoom, WIDTH * 0.46)
+        p.append(f'<g clip-path="url(#fp-clip-{f})">')
+        w = sw * zoom
         x0 = cx - w / 2
         y_toe, y_heel = Y(half_len), Y(-half_len)
         p.append(
@@ -110,20 +114,26 @@ def _background(foot_length: float, foot_width: float, support: tuple, zoom: flo
                 f'<rect x="{x0:.1f}" y="{Y(toe):.1f}" width="{w:.1f}" height="{Y(heel) - Y(toe):.1f}" '
                 f'fill="{TINT[f]}" stroke="{EDGE_COLOUR}" stroke-width="2"/>'
             )
+        edge = max(x0, cx - WIDTH / 4 + 2) if f == "left" else min(x0 + w, cx + WIDTH / 4 - 2)
         for k in range(-5, 6):  # 10 mm ticks along the outer side
             y = Y(k * 0.01)
-            xs = (x0, x0 + 6) if f == "left" else (x0 + w - 6, x0 + w)
+            xs = (edge, edge + 6) if f == "left" else (edge - 6, edge)
             p.append(f'<line x1="{xs[0]:.1f}" y1="{y:.1f}" x2="{xs[1]:.1f}" y2="{y:.1f}" stroke="#666"/>')
         p.append(
             f'<line x1="{cx - 8:.1f}" y1="{cy:.1f}" x2="{cx + 8:.1f}" y2="{cy:.1f}" stroke="#333" stroke-width="1.5"/>'
             f'<line x1="{cx:.1f}" y1="{cy - 8:.1f}" x2="{cx:.1f}" y2="{cy + 8:.1f}" stroke="#333" stroke-width="1.5"/>'
             "</g>"
         )
-        p.append(
-            f'<text x="{cx:.0f}" y="{cy - clip_h / 2 - 4:.1f}" text-anchor="middle" fill="#777">toe</text>'
+        ends = (
+            ("toe", "heel")
+            if zoom == 1
+            else (f"+{half_len / zoom * 1e3:g} mm", f"−{half_len / zoom * 1e3:g} mm")
         )
         p.append(
-            f'<text x="{cx:.0f}" y="{cy + clip_h / 2 + font + 2:.1f}" text-anchor="middle" fill="#777">heel</text>'
+            f'<text x="{cx:.0f}" y="{cy - clip_h / 2 - 4:.1f}" text-anchor="middle" fill="#777">{ends[0]}</text>'
+        )
+        p.append(
+            f'<text x="{cx:.0f}" y="{cy + clip_h / 2 + font + 2:.1f}" text-anchor="middle" fill="#777">{ends[1]}</text>'
         )
     scale = "soles true to scale" if zoom == 1 else f"soles ×{zoom:g} around the ankles"
     p.append(
@@ -155,7 +165,7 @@ def forceplate_svg(
     lo, hi = cy - clip_h / 2, cy + clip_h / 2
     for (f, cx), sp in zip(CENTRES.items(), sup):
         col = HEX[f]
-        p.append('<g clip-path="url(#fp-clip)">')
+        p.append(f'<g clip-path="url(#fp-clip-{f})">')
         pts = trail.points[f]
         n = len(pts)
         if n > 1:

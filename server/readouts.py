@@ -221,7 +221,7 @@ class Readouts:
         ranges = gains.gain_range(d, self.A, self.B)
         texts = {
             "design": design_markdown(d) + ("" if d.symmetric else "\n\n" + gains.rows_markdown(d)),
-            "warnings": "\n\n".join(f"> ⚠️ {w}" for w in warn),
+            "warnings": "\n\n".join([*(f"> ⚠️ {w}" for w in warn), *([hidden] if hidden else [])]),
             "poles": gains.pole_plot_svg(ms, font=self.font),
             "modes": "**Modes** (s = ln z / t_s; τ = −1/Re s):\n\n"
             + gains.modes_markdown(ms)

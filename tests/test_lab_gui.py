@@ -232,3 +232,36 @@ def test_lesson_setups_outside_the_gui_keep_the_session_valid():
         s.setup(st["case"], st["offsets"], st.get("scenario"), st.get("foot", "right"), st.get("push"))
         assert s.case == st["case"] and s.offsets == tuple(st["offsets"])
         assert (s.scenario is None) == (st.get("scenario") is None)
+
+
+def test_the_readouts_build_and_draw_on_a_servers_gui_with_no_client():
+    """The read-only part (status, readout, force plate, plots, design) on ``server.gui``, as
+    a presenter's broadcast view would build it: no ClientHandle, no notification, no
+    download; it draws what changes and nothing when nothing does."""
+    import viser
+
+    from footlab.server.readouts import Readouts
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        s = LabSession("presenter")
+        ro = Readouts(server.gui, s, large=True)
+        ro.add_design()
+        ops: list = []
+        ro.draw(s, s.frame(), ops.append)
+        sent = {id(h) for h, _, _ in ops}
+        for h in (ro.status, ro.readout, ro.plate, ro.map, ro.poles, ro.design_md):
+            assert id(h) in sent, f"{h} not drawn"
+        s.set_paused(True)
+        ro.draw(s, s.frame(), [].append)  # the status says paused
+        again: list = []
+        ro.draw(s, s.frame(), again.append)
+        assert again == [], "a paused session sends nothing more"
+        s.set_paused(False)
+        for _ in range(40):
+            s.advance(25)
+        moving: list = []
+        ro.draw(s, s.frame(), moving.append)
+        assert any(h is ro.plot_cop and prop == "data" for h, prop, _ in moving)
+    finally:
+        server.stop()
