@@ -328,9 +328,16 @@ PROMISES = {  # what each lesson's text says happens, read from the page
 WITHIN = {0: 8.0, 1: 8.0, 2: 5.0, 3: 8.0, 4: 5.0, 5: 4.0}  # s of sim time
 
 
-def test_each_lesson_sets_up_its_experiment_and_the_promise_shows(lab_app):
-    app, base, ctx = lab_app
-    tab = Tab(app, base, ctx, SIZES[0])
+@pytest.fixture(scope="module")
+def tab1366(lab_app):
+    """One page at 1366 x 768 for the tests that need no fresh session (a page load is slow)."""
+    tab = Tab(*lab_app, SIZES[0])
+    yield tab
+    tab.page.close()
+
+
+def test_each_lesson_sets_up_its_experiment_and_the_promise_shows(tab1366):
+    tab = tab1366
     page, s = tab.page, tab.session
     s.set_time_scale(2.0)  # the lessons' seconds are sim time: twice as fast as the lecture
     try:
@@ -364,23 +371,24 @@ def test_each_lesson_sets_up_its_experiment_and_the_promise_shows(lab_app):
             page.get_by_role("button", name="Next lesson").click()
         assert not tab.errors, tab.errors
     finally:
-        page.close()
+        s.set_time_scale(1.0)
+        s.reset()
 
 
-def test_arrow_keys_on_a_slider_move_the_slider_not_the_camera(lab_app):
-    app, base, ctx = lab_app
-    tab = Tab(app, base, ctx, SIZES[0])
+def test_arrow_keys_on_a_slider_move_the_slider_not_the_camera(tab1366):
+    tab = tab1366
     page = tab.page
+    page.get_by_role("tab", name="Lab").click()
+    tab.view.panels.set_view("Whole body")
     try:
         assert poll(tab.framed, 15)
         before = np.array(tab.camera()[0].position)
         thumb = control(page, "Push size").locator('[role="slider"]')
+        start = float(thumb.get_attribute("aria-valuenow"))
         thumb.focus()
         for _ in range(4):
             thumb.press("ArrowRight")
-        assert poll(lambda: float(thumb.get_attribute("aria-valuenow")) == 24.0, 5), (
-            "the slider steps 20 -> 24 N"
-        )
+        assert poll(lambda: float(thumb.get_attribute("aria-valuenow")) == start + 4, 5), "4 steps of 1 N"
         time.sleep(0.8)
         assert np.allclose(tab.camera()[0].position, before, atol=1e-3), "the arrows turned the camera"
         # The same keys on the page (nothing focused) still turn the camera: the check can fail.
@@ -392,4 +400,4 @@ def test_arrow_keys_on_a_slider_move_the_slider_not_the_camera(lab_app):
             "keys on the page move the view"
         )
     finally:
-        page.close()
+        tab.view.panels.set_view("Whole body")
