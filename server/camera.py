@@ -39,13 +39,15 @@ class Preset:
     elevation: float
     fov: float
     subject: str = "body"
+    margin: float = MARGIN  # of the canvas kept clear around the subject
 
 
 PRESETS = {
     # In front of the right shoulder, a little above the hips: both feet apart on the screen,
     # the forward CoP shifts across it, and the whole body from head to soles.
     "Whole body": Preset(math.radians(-40), math.radians(22), math.radians(40)),
-    "Feet close-up": Preset(math.radians(-35), math.radians(38), math.radians(40), "feet"),
+    # Both feet with their markers and the lower legs around them.
+    "Feet close-up": Preset(math.radians(-35), math.radians(38), math.radians(40), "feet", 0.22),
     "Side": Preset(math.radians(-90), math.radians(8), math.radians(45)),
     "From the front": Preset(math.radians(0), math.radians(8), math.radians(45)),
 }
@@ -116,9 +118,11 @@ def inside(points: np.ndarray, view: View, width: float, height: float, margin: 
     )
 
 
-def frame(points: np.ndarray, preset: Preset, width: float, height: float, margin: float = MARGIN) -> View:
+def frame(
+    points: np.ndarray, preset: Preset, width: float, height: float, margin: float | None = None
+) -> View:
     """The view along ``preset``'s direction that holds ``points`` inside the canvas with
-    ``margin``, as close as it can: the look-at point is their box's centre and the distance
+    ``margin`` (default: the preset's), as close as it can: the look-at point is their box's centre and the distance
     is found by bisection (it only has to grow for the points to fit)."""
     lo_pt, hi_pt = points.min(axis=0), points.max(axis=0)
     target = (lo_pt + hi_pt) / 2
@@ -130,6 +134,7 @@ def frame(points: np.ndarray, preset: Preset, width: float, height: float, margi
         ]
     )
     width, height = max(float(width), 1.0), max(float(height), 1.0)
+    margin = preset.margin if margin is None else margin
 
     def view(dist: float) -> View:
         return View(tuple(target + dist * d), tuple(target), preset.fov)

@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from footlab.server.camera import DEFAULT_VIEW, PRESETS, frame, geom_corners
-from footlab.server.content import CASE_COLOURS, LESSONS, lesson_text
+from footlab.server.content import CASE_COLOURS, LESSONS, lesson_text, signed
 from footlab.server.plots import axis, extent, options
 from footlab.server.readouts import Readouts
 from footlab.server.scene import Put, Scene
@@ -406,7 +406,7 @@ class Panels:
             return f"leaves the foot at {r['leaves_foot']:.1f} s (the linear model no longer applies)"
         left, right = r["cop_left"][-1] * 1e3, r["cop_right"][-1] * 1e3
         t = r["t"][-1]
-        fmt = lambda v: f"{v:+.2f}".replace("-", "−")  # noqa: E731
+        fmt = lambda v: signed(v, 2)  # noqa: E731
         return f"CoP left / right after {t:.0f} s: {fmt(left)} / {fmt(right)} mm (gap {fmt(left - right)} mm)"
 
     # -- the Tour --------------------------------------------------------------------------
@@ -441,7 +441,9 @@ class Panels:
     def set_view(self, name: str) -> None:
         """Frame the biped with preset ``name`` in this browser's canvas."""
         preset = self._choice(name, PRESETS, "view")
-        cam = self.client.camera
+        cam = getattr(self.client, "camera", None)
+        if cam is None:  # a server's GUI: every viewer has its own camera
+            return
         size = (int(cam.image_width), int(cam.image_height))
         v = frame(self._corners[preset.subject], preset, *size)
         with self.client.atomic():

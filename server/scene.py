@@ -216,7 +216,7 @@ class Scene:
     def mag_text(self) -> str:
         if self.magnification <= 1:
             return "CoP markers true to scale"
-        return f"CoP markers ×{self.magnification:g} near the ankle, to scale at the edges"
+        return f"CoP markers ×{self.magnification:g} near the ankle (log scale: the edges are true)"
 
     def set_magnification(self, value: float) -> None:
         self.magnification = float(value)

@@ -117,10 +117,10 @@ def test_each_preset_frames_its_subject_as_close_as_it_fits(name, size):
     preset = PRESETS[name]
     pts = geom_corners(s.sim.model, s.sim.data, preset.subject)
     v = frame(pts, preset, *size)
-    assert inside(pts, v, *size, margin=0.049), f"{name} at {size}: not all inside"
+    assert inside(pts, v, *size, margin=preset.margin - 1e-3), f"{name} at {size}: not all inside"
     target = np.array(v.look_at)
     closer = View(tuple(target + 0.97 * (np.array(v.position) - target)), v.look_at, v.fov)
-    assert not inside(pts, closer, *size, margin=0.05), f"{name} at {size}: it could be closer"
+    assert not inside(pts, closer, *size, margin=preset.margin), f"{name} at {size}: it could be closer"
 
 
 # -- the force plate ---------------------------------------------------------------------------
