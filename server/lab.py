@@ -10,25 +10,37 @@ collected from both and sent in one ``client.atomic()``.
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
-from dataclasses import dataclass
+import time
 
-from fastapi import APIRouter, Request
-
+from footlab.server import wire
+from footlab.server.connections import (
+    FULL_PATH,
+    INTERNAL,
+    POLICY,
+    SESSION_PATH,
+    TRY_AGAIN_LATER,
+    close_client,
+    request_path,
+)
 from footlab.server.gui import Panels
 from footlab.server.scene import Scene, initial_view
-from footlab.server.scheduler import CapacityError, SessionRegistry
+from footlab.server.scheduler import CapacityError, Costs, SessionRegistry, full_message
 from footlab.server.session import LabSession
-from footlab.sim.checks import FootlabError
 
 log = logging.getLogger("footlab.lab")
+
+
+FULL = "The lab is full"
 
 
 class LabView:
     """One browser's scene and GUI, bound to its ``LabSession``."""
 
-    def __init__(self, client, session: LabSession) -> None:
+    def __init__(self, client, session: LabSession, costs: Costs | None = None) -> None:
         self.client, self.session = client, session
+        self.costs = costs or Costs()
         self.renders = 0
         self.closed = False  # set on disconnect: the scheduler stops drawing before it is joined
         with client.atomic():
@@ -42,29 +54,49 @@ class LabView:
         nothing new (quiet stance) sends nothing and does not wake viser's event loop."""
         if self.closed:
             return
+        clock, add = time.thread_time, self.costs.add
+        t0 = clock()
         f = session.frame()
+        t1 = clock()
         ops: list[tuple[object, str, object]] = []  # (handle, property, value) to assign
         self.scene.draw(f, ops.append)
+        t2 = clock()
         if plots:
             self.panels.draw(session, f, ops.append)
+        t3 = clock()
         if ops:
             with self.client.atomic():
-                for handle, prop, value in ops:
-                    setattr(handle, prop, value)
+                wire.apply(ops)
         for text in f.notices:
             fell = text.startswith("The biped fell")
             self.client.add_notification(
                 "Fall" if fell else "Reset", text, auto_close_seconds=4.0, color="red" if fell else "blue"
             )
+        add("frame", t1 - t0)
+        add("draw", t2 - t1)
+        add("plots", t3 - t2)
+        add("send", clock() - t3)
         self.renders += 1
 
 
 class Lab:
-    """The viser server of the lab and its sessions (owned by the app's lifespan)."""
+    """One lab worker's viser server and its sessions.
 
-    def __init__(self, max_sessions: int = 16, host: str = "127.0.0.1", port: int = 0) -> None:
+    A browser reaches it only through the app's proxy, which reserves a place first
+    (``registry.reserve``) and then opens the WebSocket at ``/s/<token>``; the proxy opens
+    ``/full`` for a browser it has no place for, which gets the "lab is full" page and close
+    code 1013. Anything else (a direct connection to the loopback port) is refused with 1008.
+    Session ids are ``<worker>-<boot>-<client>``: the worker's index, a tag of this start
+    (a restarted worker reuses client numbers) and viser's client id.
+    """
+
+    def __init__(
+        self, max_sessions: int = 16, host: str = "127.0.0.1", port: int = 0, index: int = 0
+    ) -> None:
         import viser
 
+        self.index = index
+        self.boot = secrets.token_hex(2)
         self.registry = SessionRegistry(max_sessions)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(show_logo=False)
@@ -83,22 +115,32 @@ class Lab:
     def port(self) -> int:
         return self.server.get_port()
 
+    def sid(self, cid: int) -> str:
+        return f"{self.index}-{self.boot}-{cid}"
+
     def _connect(self, client) -> None:
         cid = client.client_id
         if cid not in self.server.get_clients():  # gone before we began: build nothing
             return
+        path = request_path(self.server, cid)
+        if path.startswith(FULL_PATH):  # + the whole lab's cap
+            cap = path[len(FULL_PATH) :]
+            self._refuse(client, TRY_AGAIN_LATER, full_message(int(cap) if cap.isdigit() else 0), FULL)
+            return
+        if not path.startswith(SESSION_PATH):
+            self._refuse(client, POLICY, "connect through footlab's /lab/ page")
+            return
         with self._lock:
             self._building.add(cid)
         try:
-            session = self.registry.open(f"c{cid}", start=False)
+            session = self.registry.open(self.sid(cid), start=False, token=path[len(SESSION_PATH) :])
         except CapacityError as e:
             with self._lock:
                 self._building.discard(cid)
-            client.gui.add_markdown(f"## The lab is full\n\n{e}")
-            client.add_notification("The lab is full", str(e), color="red")
+            self._refuse(client, TRY_AGAIN_LATER, str(e), FULL)
             return
         try:
-            view = LabView(client, session)
+            view = LabView(client, session, self.registry.costs)
         except Exception:
             with self._lock:
                 gone = cid not in self._building
@@ -116,9 +158,25 @@ class Lab:
             if alive and view is not None:
                 self.views[cid] = view
         if alive and view is not None:
-            self.registry.start(session.sid, view.render)
+            self.registry.start(
+                session.sid,
+                view.render,
+                on_stop=lambda _s, why: self._refuse(client, INTERNAL, why, "This session stopped"),
+            )
         else:
             self.registry.close(session.sid)
+
+    def _refuse(self, client, code: int, message: str, title: str | None = None) -> None:
+        """Tell this browser why (with a ``title``: on the page too, where viser's client
+        keeps it shown while it retries) and close its WebSocket with ``code``."""
+        if title is not None:
+            try:
+                client.gui.add_markdown(f"## {title}\n\n{message}")
+                client.add_notification(title, message, color="red")
+                client.flush()
+            except Exception:  # the tab is gone already: nothing to tell
+                pass
+        close_client(self.server, client.client_id, code, message, delay=0.5 if title else 0.0)
 
     def _disconnect(self, client) -> None:
         cid = client.client_id
@@ -127,44 +185,8 @@ class Lab:
             view = self.views.pop(cid, None)
             if view is not None:
                 view.closed = True
-        self.registry.close(f"c{cid}")
+        self.registry.close(self.sid(cid))
 
     def stop(self) -> None:
         self.registry.close_all()
         self.server.stop()
-
-
-@dataclass(frozen=True)
-class LabConfig:
-    """How an app runs its lab (``create_app(lab=...)``)."""
-
-    enabled: bool = True
-    port: int = 0  # loopback port of the viser server; 0: a free one
-    max_sessions: int = 16
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.port, int) or not 0 <= self.port <= 65535:
-            raise FootlabError(f"lab port must be from 0 to 65535; got {self.port!r}")
-        if not isinstance(self.max_sessions, int) or self.max_sessions < 1:
-            raise FootlabError(f"max sessions must be an integer >= 1; got {self.max_sessions!r}")
-
-
-def start_lab(config: LabConfig | None = None) -> Lab | None:
-    """Start the lab's viser server on loopback (None if the config disables the lab)."""
-    config = config or LabConfig()
-    if not config.enabled:
-        return None
-    return Lab(config.max_sessions, host="127.0.0.1", port=config.port)
-
-
-router = APIRouter(prefix="/api/lab", tags=["lab"])
-
-
-@router.get("/sessions")
-def sessions(request: Request) -> dict:
-    """The live lab sessions: count, cap, and per session its case, sim time, real-time
-    factor (sim seconds per wall second, over the time scale asked for) and scene rate."""
-    lab: Lab | None = getattr(request.app.state, "lab", None)
-    if lab is None:
-        return {"count": 0, "cap": 0, "sessions": [], "running": False}
-    return {**lab.registry.info(), "running": True}

@@ -12,6 +12,7 @@ and carries on, and the others never notice.
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 import time
 from collections import deque
@@ -22,16 +23,40 @@ from footlab.sim.checks import FootlabError
 
 log = logging.getLogger("footlab.lab")
 
+RESERVATION_TTL = 15.0  # s a reserved place waits for its browser's WebSocket
+MAX_ERRORS = 50  # contained errors after which a session is stopped and its place freed
+STOPPED = "This lab session stopped after repeated internal errors (they are logged). Reload the page for a new one."
+
 
 class CapacityError(FootlabError):
     """The lab has its ``cap`` sessions already."""
 
 
+class Costs:
+    """CPU seconds the scheduler thread spent per stage of its sessions' ticks (what
+    ``benchmarks/sessions.py`` prints as the breakdown). Written by that thread only."""
+
+    STAGES = ("physics", "frame", "draw", "plots", "send")
+
+    def __init__(self) -> None:
+        self.seconds = dict.fromkeys(self.STAGES, 0.0)
+
+    def add(self, stage: str, dt: float) -> None:
+        self.seconds[stage] += dt
+
+
 class Ticker:
     """One session inside a ``Scheduler``: its sim-time debt, render hook and rates."""
 
-    def __init__(self, session: LabSession, render: Callable[[LabSession, bool], None] | None) -> None:
-        self.session, self.render = session, render
+    def __init__(
+        self,
+        session: LabSession,
+        render: Callable[[LabSession, bool], None] | None,
+        costs: Costs | None = None,
+        on_stop: Callable[[LabSession, str], None] | None = None,
+    ) -> None:
+        self.session, self.render, self.on_stop = session, render, on_stop
+        self.costs = costs or Costs()
         self.active = True
         self.idle = threading.Event()  # set while the scheduler is not inside this session
         self.idle.set()
@@ -48,29 +73,43 @@ class Ticker:
         self.last = now
         try:
             if not s.paused:
+                t0 = time.thread_time()
                 self.owed = min(self.owed + dt * s.time_scale, MAX_TICK_SIM)
                 self.owed -= s.advance(int(self.owed / s.sim.ts)) * s.sim.ts
+                self.costs.add("physics", time.thread_time() - t0)
             else:
                 self.owed = 0.0
+        except Exception:  # the physics is in a state it cannot step from: start it again
+            self._failed("step", reset=True)
+        try:
             if self.render is not None:
                 self.render(s, (self.ticks + self.phase) % plot_every == 0)
             self._frames.append(now)
-        except Exception:  # one session's bug must not stop it for good, nor touch the others
-            s.errors += 1
-            log.exception("lab session %s: error in step or render; resetting it", s.sid)
-            try:
-                s.reset()
-            except Exception:
-                log.exception("lab session %s: reset failed", s.sid)
-            if s.errors > 50:
-                log.error("lab session %s: too many errors; it stops", s.sid)
-                self.active = False
+        except Exception:  # a drawing bug: the physics is fine, keep it
+            self._failed("render", reset=False)
         self.ticks += 1
         self._stats.append((now, s.sim.t, 0.0 if s.paused else s.time_scale))
         while self._stats and now - self._stats[0][0] > 3.0:
             self._stats.popleft()
         while self._frames and now - self._frames[0] > 3.0:
             self._frames.popleft()
+
+    def _failed(self, what: str, reset: bool) -> None:
+        """One contained error: logged, counted; the session is reset if its physics failed,
+        and stopped (``on_stop``: its place freed, its student told) after ``MAX_ERRORS``."""
+        s = self.session
+        s.errors += 1
+        log.exception("lab session %s: error in %s%s", s.sid, what, "; resetting it" if reset else "")
+        if reset:
+            try:
+                s.reset()
+            except Exception:
+                log.exception("lab session %s: reset failed", s.sid)
+        if s.errors >= MAX_ERRORS and self.active:
+            log.error("lab session %s: %d errors; it stops", s.sid, s.errors)
+            self.active = False
+            if self.on_stop is not None:
+                self.on_stop(s, STOPPED)
 
     def rates(self) -> tuple[float | None, float | None]:
         """(real-time factor relative to the time scale asked for, scene updates per s),
@@ -144,6 +183,10 @@ class Scheduler(threading.Thread):
                 try:
                     if t.active:
                         t.tick(time.perf_counter(), self.plot_every)
+                except Exception:  # escaped a tick's own guards: this session stops, not the thread
+                    log.exception("lab scheduler: session %s stops", t.session.sid)
+                    t.active = False
+                    self.remove(t)
                 finally:
                     t.idle.set()
             deadline += self.period
@@ -153,9 +196,21 @@ class Scheduler(threading.Thread):
             self.stop_event.wait(max(0.0, deadline - now))
 
 
+def full_message(cap: int) -> str:
+    """What a visitor beyond the cap reads (``cap``: the whole lab's)."""
+    return (
+        f"The lab is full: all {cap} sessions are in use. "
+        "Please try again in a minute (a session is freed as soon as its tab closes)."
+    )
+
+
 class SessionRegistry:
-    """The live sessions of one server, at most ``cap``, run by ``workers`` scheduler
-    threads (started with the first session, stopped with ``close_all``). Thread-safe."""
+    """The live sessions of one lab worker, at most ``cap``, run by one ``Scheduler`` thread
+    (started with the first session, stopped with ``close_all``). Thread-safe.
+
+    The cap is enforced here, atomically: ``reserve`` hands out a token for a place (the
+    proxy reserves before it connects a browser), and ``open`` with that token fills it.
+    Sessions, sessions being built and unexpired tokens together never exceed ``cap``."""
 
     def __init__(
         self,
@@ -163,73 +218,110 @@ class SessionRegistry:
         factory: Callable[[str], LabSession] | None = None,
         scene_hz: float = 32.0,
         plot_hz: float = 10.0,
-        workers: int = 1,
     ) -> None:
         if not isinstance(cap, int) or isinstance(cap, bool) or cap < 1:
             raise FootlabError(f"max sessions must be an integer >= 1; got {cap!r}")
         self.cap = cap
         self.factory = factory or LabSession
-        self.scene_hz, self.plot_hz, self.workers = scene_hz, plot_hz, max(1, int(workers))
+        self.scene_hz, self.plot_hz = scene_hz, plot_hz
         self._lock = threading.Lock()
         self._sessions: dict[str, tuple[LabSession, Ticker | None]] = {}
-        self._reserved = 0  # sessions being built (outside the lock: a BipedSim takes ~0.2 s)
-        self._schedulers: list[Scheduler] = []
-        self._where: dict[str, Scheduler] = {}
+        self._building = 0  # sessions being built (outside the lock: a BipedSim takes ~0.2 s)
+        self._tokens: dict[str, float] = {}  # reservation -> monotonic expiry
+        self._scheduler: Scheduler | None = None
+        self.costs = Costs()
+        self.closed = 0  # sessions closed so far
 
     def full_message(self) -> str:
-        return (
-            f"The lab is full: all {self.cap} sessions are in use. "
-            "Please try again in a minute (a session is freed as soon as its tab closes)."
-        )
+        return full_message(self.cap)
+
+    def _taken(self) -> int:
+        """Places in use (under self._lock): sessions, builds and live reservations."""
+        now = time.monotonic()
+        for token in [t for t, end in self._tokens.items() if end <= now]:
+            del self._tokens[token]
+        return len(self._sessions) + self._building + len(self._tokens)
 
     @property
     def full(self) -> bool:
         with self._lock:
-            return len(self._sessions) + self._reserved >= self.cap
+            return self._taken() >= self.cap
+
+    def reserve(self, ttl: float = RESERVATION_TTL) -> str:
+        """A token for one place, valid ``ttl`` s; ``CapacityError`` when full."""
+        with self._lock:
+            if self._taken() >= self.cap:
+                raise CapacityError(self.full_message())
+            token = secrets.token_urlsafe(12)
+            self._tokens[token] = time.monotonic() + ttl
+            return token
+
+    def release(self, token: str) -> bool:
+        """Give back a reserved place that was not used (its browser went away first)."""
+        with self._lock:
+            return self._tokens.pop(token, None) is not None
 
     def open(
-        self, sid: str, render: Callable[[LabSession, bool], None] | None = None, start: bool = True
+        self,
+        sid: str,
+        render: Callable[[LabSession, bool], None] | None = None,
+        start: bool = True,
+        token: str | None = None,
     ) -> LabSession:
-        """A new session ``sid``, running (unless ``start=False``); ``CapacityError`` when full."""
+        """A new session ``sid``, running (unless ``start=False``), in the place ``token``
+        reserved (None: a free place); ``CapacityError`` when full or the token is not valid."""
         with self._lock:
             if sid in self._sessions:
                 raise FootlabError(f"session {sid!r} exists already")
-            if len(self._sessions) + self._reserved >= self.cap:
+            taken = self._taken()
+            if token is not None:
+                if self._tokens.pop(token, None) is None:
+                    raise CapacityError(
+                        "this place in the lab expired or was never reserved; reload the page"
+                    )
+            elif taken >= self.cap:
                 raise CapacityError(self.full_message())
-            self._reserved += 1
+            self._building += 1
         try:
             session = self.factory(sid)
         finally:
             with self._lock:
-                self._reserved -= 1
+                self._building -= 1
         with self._lock:
             self._sessions[sid] = (session, None)
         if start:
             self.start(sid, render)
         return session
 
-    def _scheduler(self) -> Scheduler:
-        """The least loaded scheduler (under self._lock)."""
-        if len(self._schedulers) < self.workers:
-            sch = Scheduler(f"lab-scheduler-{len(self._schedulers)}", self.scene_hz, self.plot_hz)
-            sch.start()
-            self._schedulers.append(sch)
-            return sch
-        return min(self._schedulers, key=len)
-
-    def start(self, sid: str, render: Callable[[LabSession, bool], None] | None = None) -> None:
-        """Run a session opened with ``start=False``: its physics and ``render`` hook."""
+    def start(
+        self,
+        sid: str,
+        render: Callable[[LabSession, bool], None] | None = None,
+        on_stop: Callable[[LabSession, str], None] | None = None,
+    ) -> None:
+        """Run a session opened with ``start=False``: its physics and ``render`` hook. A
+        session that fails too often is closed (its place freed), then ``on_stop`` tells
+        its viewer why."""
         with self._lock:
             if sid not in self._sessions:  # closed before it started (the tab went away)
                 return
             session, ticker = self._sessions[sid]
             if ticker is not None:
                 raise FootlabError(f"session {sid!r} runs already")
-            ticker = Ticker(session, render)
+            ticker = Ticker(session, render, self.costs, lambda s, why: self._stopped(s, why, on_stop))
             self._sessions[sid] = (session, ticker)
-            sch = self._scheduler()
-            self._where[sid] = sch
-            sch.add(ticker)
+            if self._scheduler is None:
+                self._scheduler = Scheduler("lab-scheduler", self.scene_hz, self.plot_hz)
+                self._scheduler.start()
+            self._scheduler.add(ticker)
+
+    def _stopped(self, session: LabSession, why: str, tell) -> None:
+        self.close(session.sid)
+        if tell is not None:
+            try:
+                tell(session, why)
+            except Exception:
+                log.exception("lab session %s: telling its viewer it stopped failed", session.sid)
 
     def get(self, sid: str) -> LabSession | None:
         with self._lock:
@@ -241,22 +333,23 @@ class SessionRegistry:
         hook is not running and will not be called again."""
         with self._lock:
             entry = self._sessions.pop(sid, None)
-            sch = self._where.pop(sid, None)
+            sch = self._scheduler
         if entry is None:
             return False
         if entry[1] is not None and sch is not None:
             sch.remove(entry[1])
+        self.closed += 1
         return True
 
     def close_all(self) -> None:
-        """Close every session and stop the scheduler threads (server shutdown)."""
+        """Close every session and stop the scheduler thread (server shutdown)."""
         with self._lock:
             sids = list(self._sessions)
         for sid in sids:
             self.close(sid)
         with self._lock:
-            schedulers, self._schedulers = self._schedulers, []
-        for sch in schedulers:
+            sch, self._scheduler = self._scheduler, None
+        if sch is not None:
             sch.stop()
 
     def __len__(self) -> int:
@@ -268,9 +361,10 @@ class SessionRegistry:
             return list(self._sessions)
 
     def info(self) -> dict:
-        """What GET /api/lab/sessions reports."""
+        """This registry's part of GET /api/lab/sessions."""
         with self._lock:
             entries = list(self._sessions.items())
+            reserved = len(self._tokens) + self._building
         sessions = []
         for sid, (s, ticker) in entries:
             rtf, rate = ticker.rates() if ticker is not None else (None, None)
@@ -289,4 +383,4 @@ class SessionRegistry:
                     "age": round(time.monotonic() - s.created, 2),
                 }
             )
-        return {"count": len(sessions), "cap": self.cap, "sessions": sessions}
+        return {"count": len(sessions), "cap": self.cap, "reserved": reserved, "sessions": sessions}

@@ -15,7 +15,6 @@ from typing import Annotated, Any, Literal
 import msgspec
 import numpy as np
 import orjson
-
 from pydantic import (
     AfterValidator,
     BaseModel,

@@ -37,11 +37,12 @@ def decode(frame: bytes) -> list[dict]:
 
 
 class LabClient:
-    """One headless tab on the viser server at ``port`` (the lab's internal port)."""
+    """One headless tab on the lab's viser server at ``port``, in the place ``token`` reserved
+    (``registry.reserve()``: what the app's proxy does before it opens a browser's socket)."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, token: str) -> None:
         self.ws = connect(
-            f"ws://127.0.0.1:{port}",
+            f"ws://127.0.0.1:{port}/s/{token}",
             subprotocols=[f"viser-v{viser.__version__}"],
             max_size=None,
             open_timeout=20,

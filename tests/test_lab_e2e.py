@@ -31,7 +31,8 @@ from live_server import live_server
 from footlab.server.app import create_app
 from footlab.server.camera import View, geom_corners, project
 from footlab.server.content import LESSONS
-from footlab.server.lab import LabConfig
+from footlab.server.labcluster import LabConfig
+from footlab.server.labworker import Endpoint, LabNode, WorkerConfig
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -80,27 +81,33 @@ def control(page, label: str):
 
 @pytest.fixture(scope="module")
 def lab_app():
+    """(lab, base URL, browser context): the real app on uvicorn with a lab in this process
+    that the test holds (its ``Lab``: the sessions and the cameras the browsers report)."""
     sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
-    app = create_app(lab=LabConfig(max_sessions=6))
-    with live_server(app) as base, sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(
-            tempfile.mkdtemp(prefix="footlab-chromium-"),
-            executable_path=str(CHROMIUM),
-            args=ARGS,
-            viewport={"width": 1400, "height": 900},
-        )
-        try:
-            yield app, base, ctx
-        finally:
-            ctx.close()
+    node = LabNode(WorkerConfig(max_sessions=6))
+    app = create_app(lab=LabConfig(endpoints=(Endpoint(0, node.control_url, node.token),)))
+    try:
+        with live_server(app) as base, sync_playwright() as p:
+            ctx = p.chromium.launch_persistent_context(
+                tempfile.mkdtemp(prefix="footlab-chromium-"),
+                executable_path=str(CHROMIUM),
+                args=ARGS,
+                viewport={"width": 1400, "height": 900},
+            )
+            try:
+                yield node.lab, base, ctx
+            finally:
+                ctx.close()
+    finally:
+        node.stop()
 
 
 class Tab:
     """A lab page, its console errors, and its server-side view (Scene, Panels, session)."""
 
-    def __init__(self, app, base: str, ctx, size: tuple[int, int]) -> None:
-        self.app, self.size = app, size
-        before = set(app.state.lab.views)
+    def __init__(self, lab, base: str, ctx, size: tuple[int, int]) -> None:
+        self.lab, self.size = lab, size
+        before = set(lab.views)
         self.page = ctx.new_page()
         self.page.set_viewport_size({"width": size[0], "height": size[1]})
         self.errors: list[str] = []
@@ -110,7 +117,7 @@ class Tab:
         self.page.locator("canvas").first.wait_for(timeout=30_000)
         control(self.page, "Controller case")
         self.view = poll(
-            lambda: next((v for k, v in app.state.lab.views.items() if k not in before), None), 20
+            lambda: next((v for k, v in lab.views.items() if k not in before), None), 20
         )
         assert self.view is not None, "the page got no lab session"
         self.session = self.view.session
@@ -202,7 +209,7 @@ def check_view(tab: Tab, img: np.ndarray, what: str) -> None:
 
 
 def test_lab_in_a_real_browser(lab_app):
-    app, base, ctx = lab_app
+    _, base, ctx = lab_app
     page = ctx.new_page()
     try:
         page.goto(base + "/")
@@ -251,8 +258,8 @@ def test_views_and_cases_at_a_projectors_resolutions(lab_app):
     canvas); at each size the default view, then each paper case after ~8 s of sim time (at
     twice real time); case 3 when both feet rock (~3.4 s), since one lifts soon after and the
     biped falls and the lab stops."""
-    app, base, ctx = lab_app
-    tab = Tab(app, base, ctx, SIZES[0])
+    lab, base, ctx = lab_app
+    tab = Tab(lab, base, ctx, SIZES[0])
     s = tab.session
     try:
         for size in SIZES:

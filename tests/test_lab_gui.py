@@ -36,7 +36,7 @@ def lab():
 @pytest.fixture
 def tab(lab):
     """(client, session) of one fresh headless tab."""
-    c = LabClient(lab.port)
+    c = LabClient(lab.port, lab.registry.reserve())
     c.widget("Controller case")
     end = time.monotonic() + 20
     while time.monotonic() < end and not lab.views:
