@@ -3,8 +3,8 @@
 ``Readouts(gui, session)`` builds, on any viser ``GuiApi`` (a client's or a server's: a
 presenter's broadcast view works the same), the status line and the readout where the
 caller's GUI context is, and a panel docked on the left with the **Force plate**, the
-**Plots** and the **Gain map**; ``add_design()`` adds the design readout (K, the pole plot,
-modes, warnings) wherever the caller is. ``draw(session, frame, put)`` collects at the plot
+**Plots** and the **Design** (gain map, pole plot, modes, gain ranges); ``add_design()`` adds
+K and the design's warnings wherever the caller is. ``draw(session, frame, put)`` collects at the plot
 rate what changed, as ``(handle, property, value)`` operations, so an unchanged session
 sends nothing. It never needs a ``ClientHandle``: no notifications, no downloads.
 

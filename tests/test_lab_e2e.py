@@ -116,9 +116,7 @@ class Tab:
         self.page.goto(base + "/lab/")
         self.page.locator("canvas").first.wait_for(timeout=30_000)
         control(self.page, "Controller case")
-        self.view = poll(
-            lambda: next((v for k, v in lab.views.items() if k not in before), None), 20
-        )
+        self.view = poll(lambda: next((v for k, v in lab.views.items() if k not in before), None), 20)
         assert self.view is not None, "the page got no lab session"
         self.session = self.view.session
         # Headless chromium renders WebGL in software, and viser says so in a notification over
@@ -333,6 +331,9 @@ PROMISES = {  # what each lesson's text says happens, read from the page
     5: ("status", lambda text, s: "Stopped:" in text and "cannot stand" in text),
 }
 WITHIN = {0: 8.0, 1: 8.0, 2: 5.0, 3: 8.0, 4: 5.0, 5: 4.0}  # s of sim time
+# A settling promise is read once it has had time to settle (right after a reset the CoPs
+# are those of quiet stance, before the offsets act).
+AFTER = {0: 6.0, 1: 6.0, 3: 6.0}
 
 
 @pytest.fixture(scope="module")
@@ -368,7 +369,8 @@ def test_each_lesson_sets_up_its_experiment_and_the_promise_shows(tab1366):
                 return page.locator("p", has_text=re.compile(r"^t = ")).first.locator("xpath=..").inner_text()
 
             def kept(promise=promise, text=text, t0=t0, i=i) -> bool:
-                return bool(promise(text(), s)) or s.sim.t > t0 + WITHIN[i] + 1.0
+                settled = s.sim.t >= t0 + AFTER.get(i, 0.0)
+                return (settled and bool(promise(text(), s))) or s.sim.t > t0 + WITHIN[i] + 1.0
 
             assert poll(kept, 30) and promise(text(), s), (
                 f"lesson {i + 1}: {text()!r} at t = {s.sim.t - t0:.1f} s"
