@@ -2,7 +2,7 @@
 
 The control panel is docked on the right: the case selector, the status line and the
 readout stay at its top whichever tab is open (Lab, Gains, Tour, Display, Export); the
-figures (Force plate, Plots, Gain map, Compare) are docked on the left. The 3D canvas is
+figures (Force plate, Plots, Design, Compare) are docked on the left. The 3D canvas is
 what the two leave free, and the camera presets frame the biped in it (``server.camera``).
 
 Callbacks are tiny: they check the value a browser sent (anything can arrive over the
