@@ -167,6 +167,7 @@ class LabCluster:
                     "cap": st["cap"],
                     "load": st["load"],
                     "cpu": st.get("cpu"),
+                    "tick_ms": st.get("tick_ms"),
                 }
             )
         return {"count": count, "cap": cap, "running": True, "workers": workers, "sessions": sessions}

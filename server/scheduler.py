@@ -165,6 +165,7 @@ class Scheduler(threading.Thread):
         self.stop_event = threading.Event()
         self._lock = threading.Lock()
         self._tickers: list[Ticker] = []
+        self.phase_ms = {"step": 0.0, "draw": 0.0, "send": 0.0}  # wall time per tick, smoothed
 
     def __len__(self) -> int:
         with self._lock:
@@ -202,10 +203,14 @@ class Scheduler(threading.Thread):
             # viser's event loop would take it each time and the physics wait for it back.
             # Sent last, they wake viser's loop once a tick, and it writes them while this
             # thread sleeps until the next beat.
+            marks = [time.perf_counter()]
             for phase in (self._step, self._draw, self._send):
                 for t in tickers:
                     if t.active:
                         phase(t)
+                marks.append(time.perf_counter())
+            for i, name in enumerate(("step", "draw", "send")):  # wall ms per tick, smoothed
+                self.phase_ms[name] = 0.9 * self.phase_ms[name] + 0.1 * (marks[i + 1] - marks[i]) * 1e3
             deadline += self.period
             now = time.perf_counter()
             if deadline < now - self.period:  # more than a tick behind: drop it, no burst to catch up
@@ -421,4 +426,12 @@ class SessionRegistry:
                     "age": round(time.monotonic() - s.created, 2),
                 }
             )
-        return {"count": len(sessions), "cap": self.cap, "reserved": reserved, "sessions": sessions}
+        sch = self._scheduler
+        phases = {k: round(v, 2) for k, v in sch.phase_ms.items()} if sch is not None else {}
+        return {
+            "count": len(sessions),
+            "cap": self.cap,
+            "reserved": reserved,
+            "tick_ms": phases,
+            "sessions": sessions,
+        }
