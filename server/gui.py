@@ -5,8 +5,9 @@ readout stay at its top whichever tab is open (Lab, Gains, Tour, Display, Export
 figures (Force plate, Plots, Design, Compare) are docked on the left. The 3D canvas is
 what the two leave free, and the camera presets frame the biped in it (``server.camera``).
 
-Callbacks are tiny: they check the value a browser sent (anything can arrive over the
-WebSocket), call the ``LabSession`` and show what it answers. Bad input becomes a short
+Callbacks are tiny: they queue the action (``server.actions``: coalesced, off the scheduler,
+fair between sessions), which checks the value a browser sent (anything can arrive over the
+WebSocket), calls the ``LabSession`` and shows what it answers. Bad input becomes a short
 message to this student, a bug is logged and reported to this student, and neither
 reaches other sessions (``_guard``). Widgets the server sets to mirror the session (a
 lesson's setup) do not act again: a callback acts only on what a browser sent.
@@ -19,6 +20,7 @@ import math
 
 import numpy as np
 
+from footlab.server.actions import Actions
 from footlab.server.camera import DEFAULT_VIEW, PRESETS, frame, geom_corners
 from footlab.server.content import CASE_COLOURS, LESSONS, lesson_text, signed
 from footlab.server.plots import axis, extent, options
@@ -111,8 +113,9 @@ def _from_browser(event) -> bool:
 class Panels:
     """One browser's GUI, bound to its ``LabSession`` and its ``Scene`` (display options)."""
 
-    def __init__(self, client, session: LabSession, scene: Scene) -> None:
+    def __init__(self, client, session: LabSession, scene: Scene, actions: Actions | None = None) -> None:
         self.client, self.gui, self.session, self.scene = client, client.gui, session, scene
+        self.actions = actions
         self._lesson = 0
         self._view: tuple[str, object] | None = None  # the preset last applied and the View
         self._canvas: tuple[int, int] | None = None
@@ -200,11 +203,21 @@ class Panels:
             self.plot_compare = {case: self._compare_plot(case) for case in PAPER_CASES}
         self._sync_weights()
 
-        # Callbacks: tiny, they check what the browser sent and call the session.
-        def on(handle, fn, click: bool = False):
+        # Callbacks: tiny, they check what the browser sent and hand the action to the
+        # worker's action queue (``server.actions``), one slot per widget: a slider's latest
+        # value wins (``fn`` reads it when it runs), a click while it runs is queued once.
+        # ``inline``: what only changes this page's display or steps through text (cheap, and
+        # each click counts) runs at once.
+        def on(handle, fn, click: bool = False, inline: bool = False):
+            key = id(handle)
+
             def cb(e) -> None:
-                if _from_browser(e):
+                if not _from_browser(e):
+                    return
+                if self.actions is None or inline:
                     self._guard(fn)
+                else:
+                    self.actions.submit(self.session, key, self._guard, fn)
 
             (handle.on_click if click else handle.on_update)(cb)
 
@@ -218,7 +231,7 @@ class Panels:
         on(reset, self._reset, click=True)
         on(self.after_fall, self._reset, click=True)
         on(self.pause, self._toggle_pause, click=True)
-        on(self.step_btn, s.step, click=True)
+        on(self.step_btn, s.step, click=True, inline=True)
         on(
             self.time_scale,
             lambda: s.set_time_scale(self._value(self.time_scale, "time scale", *TIME_SCALES)),
@@ -227,12 +240,12 @@ class Panels:
         for sl in (*self.q, *self.r):
             on(sl, self._set_weights)
         on(use_custom, self._use_custom, click=True)
-        on(prev_btn, lambda: self._goto(self._lesson - 1), click=True)
-        on(next_btn, lambda: self._goto(self._lesson + 1), click=True)
+        on(prev_btn, lambda: self._goto(self._lesson - 1), click=True, inline=True)
+        on(next_btn, lambda: self._goto(self._lesson + 1), click=True, inline=True)
         on(setup_btn, self._setup_lesson, click=True)
-        on(views, lambda: self.set_view(str(views.value)), click=True)
-        on(views2, lambda: self.set_view(str(views2.value)), click=True)
-        on(reset_view, lambda: self.set_view(DEFAULT_VIEW), click=True)
+        on(views, lambda: self.set_view(str(views.value)), click=True, inline=True)
+        on(views2, lambda: self.set_view(str(views2.value)), click=True, inline=True)
+        on(reset_view, lambda: self.set_view(DEFAULT_VIEW), click=True, inline=True)
         on(large, lambda: self._set_large(large.value is True))
         on(fixed, lambda: ro.set_fixed_axes(fixed.value is True))
         on(zoom, lambda: ro.set_zoom(self._choice(zoom.value, PLATE_ZOOMS, "force plate zoom")))
@@ -240,8 +253,8 @@ class Panels:
             self.mag,
             lambda: self.scene.set_magnification(self._value(self.mag, "CoP magnification", *MAGNIFICATION)),
         )
-        on(markers, lambda: self._scene_option("show_markers", markers.value is True))
-        on(arrows, lambda: self._scene_option("show_arrows", arrows.value is True))
+        on(markers, lambda: self._scene_option("show_markers", markers.value is True), inline=True)
+        on(arrows, lambda: self._scene_option("show_arrows", arrows.value is True), inline=True)
         on(figures, lambda: self._show_figures(figures.value is True))
         on(csv_btn, lambda: self._export("csv"), click=True)
         on(json_btn, lambda: self._export("json"), click=True)

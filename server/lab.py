@@ -15,6 +15,7 @@ import threading
 import time
 
 from footlab.server import wire
+from footlab.server.actions import Actions
 from footlab.server.connections import (
     FULL_PATH,
     INTERNAL,
@@ -38,7 +39,9 @@ FULL = "The lab is full"
 class LabView:
     """One browser's scene and GUI, bound to its ``LabSession``."""
 
-    def __init__(self, client, session: LabSession, costs: Costs | None = None) -> None:
+    def __init__(
+        self, client, session: LabSession, costs: Costs | None = None, actions: Actions | None = None
+    ) -> None:
         self.client, self.session = client, session
         self.costs = costs or Costs()
         self.renders = 0
@@ -46,7 +49,7 @@ class LabView:
         self._pending: list[tuple[list, list[str]]] = []  # frames collected, not yet sent
         with client.atomic():
             self.scene = Scene(client.scene, session)
-            self.panels = Panels(client, session, self.scene)
+            self.panels = Panels(client, session, self.scene, actions)
 
     def render(self, session: LabSession, plots: bool) -> None:
         """Collect what the session's current frame changes (and, when ``plots``, the panel
@@ -106,6 +109,7 @@ class Lab:
         self.index = index
         self.boot = secrets.token_hex(2)
         self.registry = SessionRegistry(max_sessions)
+        self.actions = Actions()
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(show_logo=False)
         # The default preset for a typical canvas; each browser's own canvas is framed once known.
@@ -148,7 +152,7 @@ class Lab:
             self._refuse(client, TRY_AGAIN_LATER, str(e), FULL)
             return
         try:
-            view = LabView(client, session, self.registry.costs)
+            view = LabView(client, session, self.registry.costs, self.actions)
         except Exception:
             with self._lock:
                 gone = cid not in self._building
@@ -194,8 +198,12 @@ class Lab:
             view = self.views.pop(cid, None)
             if view is not None:
                 view.closed = True
+        session = self.registry.get(self.sid(cid))
         self.registry.close(self.sid(cid))
+        if session is not None:
+            self.actions.forget(session)  # what its tab sent before closing is dropped
 
     def stop(self) -> None:
+        self.actions.stop()
         self.registry.close_all()
         self.server.stop()
