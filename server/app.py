@@ -164,9 +164,15 @@ def start_lab(config: LabConfig, client: httpx.AsyncClient):
     if config.endpoints:  # workers run by footlab serve for several API processes
         return LabCluster(list(config.endpoints), client), None
     if config.workers == 0:  # one lab in this process (threads): what the tests use
-        node = LabNode(WorkerConfig(max_sessions=config.max_sessions, viser_port=config.port))
+        node = LabNode(
+            WorkerConfig(
+                max_sessions=config.max_sessions, viser_port=config.port, max_viewers=config.max_viewers
+            )
+        )
         return LabCluster([Endpoint(0, node.control_url, node.token)], client), node.stop
-    workers = LabWorkers(config.workers, config.max_sessions, viser_port=config.port)
+    workers = LabWorkers(
+        config.workers, config.max_sessions, viser_port=config.port, max_viewers=config.max_viewers
+    )
     return LabCluster(workers.endpoints, client), workers.stop
 
 

@@ -129,6 +129,13 @@ def _parser() -> argparse.ArgumentParser:
         f"(default: {SESSIONS_PER_WORKER} per lab worker, what one holds in real time)",
     )
     serve.add_argument(
+        "--max-viewers",
+        type=_count("viewers", 100_000),
+        default=500,
+        help="read-only viewers of lab sessions (their watch links) per lab worker; more get a "
+        "clear message (default: 500)",
+    )
+    serve.add_argument(
         "--allowed-origins",
         default=None,
         metavar="URL,...",
@@ -354,6 +361,7 @@ def _serve(args: argparse.Namespace) -> None:
         lab_workers=labs,
         api_workers=args.api_workers or cores(),
         max_sessions=args.max_sessions or SESSIONS_PER_WORKER * labs,
+        max_viewers=args.max_viewers,
         allowed_origins=tuple(o.strip() for o in (args.allowed_origins or "").split(",") if o.strip()),
     )
     if settings.max_sessions < labs:

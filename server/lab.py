@@ -27,7 +27,9 @@ from footlab.server.connections import (
 from footlab.server.gui import Panels
 from footlab.server.scene import Scene
 from footlab.server.scheduler import CapacityError, Costs, SessionRegistry, full_message
-from footlab.server.session import LabSession
+from footlab.server.session import Frame, LabSession
+from footlab.server.watch import IDLE_WATCH, Watch, Watches
+from footlab.sim.checks import FootlabError
 
 log = logging.getLogger("footlab.lab")
 
@@ -44,6 +46,9 @@ class LabView:
         self.renders = 0
         self.closed = False  # set on disconnect: the scheduler stops drawing before it is joined
         self._pending: list[tuple[list, list[str]]] = []  # frames collected, not yet sent
+        self.watch: Watch | None = None  # the broadcast view of this session, while watched
+        self._frame: Frame | None = None
+        self._plots = False
         with client.atomic():
             self.scene = Scene(client.scene, session)
             self.panels = Panels(client, session, self.scene)
@@ -67,6 +72,7 @@ class LabView:
         cost["draw"] += t2 - t1
         cost["plots"] += clock() - t2
         self._pending.append((ops, f.notices))
+        self._frame, self._plots = f, self._plots or plots
 
     def flush(self) -> None:
         """Send what ``render`` collected, in one ``client.atomic()`` (one wake-up of viser)."""
@@ -83,6 +89,10 @@ class LabView:
                 self.client.add_notification(
                     "Fall" if fell else "Reset", text, auto_close_seconds=4.0, color="red" if fell else "blue"
                 )
+        watch, f = self.watch, self._frame
+        if watch is not None and f is not None:  # once for every viewer of this session
+            watch.render(f, self._plots)
+        self._plots = False
         self.costs.seconds["send"] += time.thread_time() - t0
         self.renders += 1
 
@@ -99,13 +109,19 @@ class Lab:
     """
 
     def __init__(
-        self, max_sessions: int = 16, host: str = "127.0.0.1", port: int = 0, index: int = 0
+        self,
+        max_sessions: int = 16,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        index: int = 0,
+        max_viewers: int = 500,
     ) -> None:
         import viser
 
         self.index = index
         self.boot = secrets.token_hex(2)
         self.registry = SessionRegistry(max_sessions)
+        self.watches = Watches(max_viewers)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(show_logo=False)
         # Low, from the side and in front: the sagittal lean and the feet's markers in view.
@@ -193,7 +209,52 @@ class Lab:
             if view is not None:
                 view.closed = True
         self.registry.close(self.sid(cid))
+        watch = view.watch if view is not None else None
+        if watch is not None:  # the session is gone: so is its broadcast, and its viewers
+            view.watch = None
+            watch.stop()
+
+    def watch(self, sid: str) -> tuple[int, str]:
+        """(port, token) for one more viewer of session ``sid``: its watch server (started
+        with its first viewer) and a reserved viewer's place. ``FootlabError`` if there is no
+        such session here; ``ViewersFull`` if this worker has its maximum of viewers."""
+        view = self._view(sid)
+        token = self.watches.reserve()
+        with self._lock:
+            if view.watch is None:
+                view.watch = Watch(view.session, self.watches)
+            return view.watch.port, token
+
+    def _view(self, sid: str) -> LabView:
+        prefix = f"{self.index}-{self.boot}-"
+        cid = sid[len(prefix) :] if sid.startswith(prefix) else ""
+        with self._lock:
+            view = self.views.get(int(cid)) if cid.isdigit() else None
+        if view is None or view.closed:
+            raise FootlabError(f"no live session {sid[:40]!r} on this lab worker")
+        return view
+
+    def viewers(self) -> dict[str, int]:
+        """Viewers per watched session."""
+        with self._lock:
+            return {v.session.sid: len(v.watch.viewers) for v in self.views.values() if v.watch is not None}
+
+    def stop_idle_watches(self) -> None:
+        """Stop the watch servers that have had no viewer for ``IDLE_WATCH`` s."""
+        now = time.monotonic()
+        with self._lock:
+            idle = [v for v in self.views.values() if v.watch and not v.watch.viewers]
+            idle = [v for v in idle if now - v.watch.idle_since > IDLE_WATCH]
+            watches = [v.watch for v in idle]
+            for v in idle:
+                v.watch = None
+        for w in watches:
+            w.stop()
 
     def stop(self) -> None:
         self.registry.close_all()
+        with self._lock:
+            watches = [v.watch for v in self.views.values() if v.watch is not None]
+        for w in watches:
+            w.stop()
         self.server.stop()

@@ -39,6 +39,7 @@ class LabConfig:
     workers: int = 0  # worker processes to start; 0: one lab inside the app's process
     max_sessions: int = 16  # in total, split over the workers
     port: int = 0  # viser's loopback port of an in-process lab; 0: a free one
+    max_viewers: int = 500  # read-only viewers per lab worker (a session's viewers are on its worker)
     endpoints: tuple[Endpoint, ...] = field(default=())  # workers run by someone else
 
     def __post_init__(self) -> None:
@@ -46,8 +47,14 @@ class LabConfig:
             raise FootlabError(f"lab port must be from 0 to 65535; got {self.port!r}")
         if not isinstance(self.max_sessions, int) or self.max_sessions < 1:
             raise FootlabError(f"max sessions must be an integer >= 1; got {self.max_sessions!r}")
+        if not isinstance(self.max_viewers, int) or self.max_viewers < 0:
+            raise FootlabError(f"max viewers must be an integer >= 0; got {self.max_viewers!r}")
         if not isinstance(self.workers, int) or self.workers < 0:
             raise FootlabError(f"lab workers must be an integer >= 0; got {self.workers!r}")
+
+
+class NoSuchSession(Exception):
+    """A watch link to a session that has ended (or never was)."""
 
 
 class LabFull(Exception):
@@ -116,6 +123,26 @@ class LabCluster:
                 st["reserved"] = st["cap"]  # full: skip it until the next refresh
         raise LabFull(full_message(await self.cap()))
 
+    async def watch(self, sid: str) -> Placement:
+        """A viewer's place on session ``sid``'s watch server; ``NoSuchSession`` if it is gone,
+        ``LabFull`` if its worker has the most viewers it serves."""
+        index = sid.split("-", 1)[0]
+        ep = next((e for e in self.endpoints if str(e.index) == index), None)
+        if ep is None:
+            raise NoSuchSession(f"no session {sid[:40]!r}")
+        try:
+            r = await self.client.post(
+                f"{ep.url}/watch/{sid}", headers={TOKEN_HEADER: ep.token}, timeout=CONTROL_TIMEOUT
+            )
+        except httpx.HTTPError:
+            raise NoSuchSession("the lab worker of that session is not answering") from None
+        if r.status_code == 409:
+            raise LabFull(r.json()["detail"])
+        if r.status_code != 200:
+            raise NoSuchSession(r.json().get("detail", "no such session"))
+        body = r.json()
+        return Placement(ep.index, body["port"], body["token"])
+
     async def release(self, placed: Placement) -> None:
         """Give back ``placed`` if its browser never opened a session (no-op if it did)."""
         ep = next(e for e in self.endpoints if e.index == placed.worker)
@@ -166,6 +193,8 @@ class LabCluster:
                     "count": st["count"],
                     "cap": st["cap"],
                     "load": st["load"],
+                    "viewers": st["viewers"],
+                    "max_viewers": st["max_viewers"],
                     "cpu": st.get("cpu"),
                 }
             )

@@ -6,6 +6,8 @@ server on a loopback port, its own scheduler thread and action thread, and a sma
 API on another loopback port that the app's proxy calls (``server.labcluster``):
 
 - ``GET /status``: the worker's sessions, cap, reservations, viewers and measured CPU load;
+- ``POST /watch/<session id>``: a viewer's place on that session's watch server (its port
+  and a token; 404 if the session is not here, 409 when the worker has its viewers);
 - ``POST /reserve``: a token for one place (409 when full), which the proxy's WebSocket to
   the viser server then presents (``/s/<token>``); ``POST /release?token=``: give it back
   if that WebSocket ended before it opened a session.
@@ -37,6 +39,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 from footlab.server.lab import Lab
 from footlab.server.scheduler import CapacityError
+from footlab.server.watch import ViewersFull
 from footlab.sim.checks import FootlabError
 
 log = logging.getLogger("footlab.lab")
@@ -51,6 +54,7 @@ class WorkerConfig:
 
     index: int = 0
     max_sessions: int = 16
+    max_viewers: int = 500  # viewers of this worker's sessions, together
     control_port: int = 0  # 0: a free one
     viser_port: int = 0  # 0: a free one (the status reports the port bound)
     token: str = ""  # shared secret of the control API; "": a new one
@@ -70,7 +74,9 @@ class LabNode:
     def __init__(self, config: WorkerConfig) -> None:
         self.config = config
         self.token = config.token or secrets.token_urlsafe(16)
-        self.lab = Lab(config.max_sessions, port=config.viser_port, index=config.index)
+        self.lab = Lab(
+            config.max_sessions, port=config.viser_port, index=config.index, max_viewers=config.max_viewers
+        )
         self._load = Load()
         self.http = ThreadingHTTPServer(("127.0.0.1", config.control_port), self._handler())
         self.http.daemon_threads = True
@@ -84,6 +90,7 @@ class LabNode:
         seen = self.lab.registry.closed
         while True:
             time.sleep(TRIM_EVERY)
+            self.lab.stop_idle_watches()
             if self.lab.registry.closed != seen:
                 seen = self.lab.registry.closed
                 gc.collect()  # a closed session's cycles (its view's callbacks) go now, not at some later pass
@@ -95,14 +102,19 @@ class LabNode:
 
     def status(self) -> dict:
         reg = self.lab.registry.info()
+        viewers = self.lab.viewers()
         for s in reg["sessions"]:
             s["worker"] = self.config.index
+            s["watch_url"] = f"/lab/watch/{s['id']}/"
+            s["viewers"] = viewers.get(s["id"], 0)
         return {
             "worker": self.config.index,
             "pid": os.getpid(),
             "boot": self.lab.boot,
             "viser_port": self.lab.port,
             "load": self._load.value(),
+            "viewers": self.lab.watches.count(),
+            "max_viewers": self.config.max_viewers,
             # CPU s so far: the scheduler's stages, viser's event-loop thread (serialising and
             # sending frames), the whole process (benchmarks/sessions.py takes differences)
             "cpu": {
@@ -160,6 +172,14 @@ class LabNode:
                         self._send(409, {"detail": str(e)})
                 elif path == "/release":
                     self._send(200, {"released": node.lab.registry.release(token)})
+                elif path.startswith("/watch/"):
+                    try:
+                        port, viewer = node.lab.watch(path[len("/watch/") :])
+                        self._send(200, {"port": port, "token": viewer})
+                    except ViewersFull as e:
+                        self._send(409, {"detail": str(e)})
+                    except FootlabError as e:
+                        self._send(404, {"detail": str(e)})
                 else:
                     self._send(404, {"detail": f"no such control route: {self.path[:80]!r}"})
 
@@ -288,7 +308,14 @@ class Endpoint:
 class LabWorkers:
     """``n`` lab worker processes, watched and restarted; ``endpoints`` for the app."""
 
-    def __init__(self, n: int, max_sessions: int, viser_port: int = 0, ready_timeout: float = 60.0) -> None:
+    def __init__(
+        self,
+        n: int,
+        max_sessions: int,
+        viser_port: int = 0,
+        max_viewers: int = 500,
+        ready_timeout: float = 60.0,
+    ) -> None:
         if n < 1:
             raise FootlabError(f"lab workers must be >= 1; got {n}")
         if max_sessions < n:
@@ -299,6 +326,7 @@ class LabWorkers:
                 max_sessions=cap,
                 control_port=free_port(),
                 viser_port=viser_port + i if viser_port else 0,
+                max_viewers=max_viewers,
                 token=secrets.token_urlsafe(16),
             )
             for i, cap in enumerate(split(max_sessions, n))

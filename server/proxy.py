@@ -5,11 +5,13 @@ lab runs in worker processes (``server.labworker``). So that a deployment has on
 port, the app forwards
 
 - ``GET /lab/<path>`` to any live worker (they all serve the same client page), streaming
-  the body through undecoded (viser gzips its 800 KB page);
+  the body through undecoded (viser gzips its 800 KB page); ``/lab/watch/<id>/<path>`` too;
 - the WebSocket at ``/lab`` (viser's client connects to its page's URL without the trailing
   slash): the proxy reserves a place on the least loaded worker (``LabCluster.place``), then
   relays every frame both ways, with the subprotocol the browser offers (``viser-v<version>``:
-  viser refuses a connection without it), and the close code and reason.
+  viser refuses a connection without it), and the close code and reason;
+- the WebSocket at ``/lab/watch/<id>``: a viewer's place on that session's worker, relayed to
+  the session's read-only watch server (``server.watch``).
 
 What a visitor sees when something is wrong:
 - the lab full: a 503 page for the page itself; a WebSocket that arrives when every place
@@ -42,12 +44,13 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from starlette.background import BackgroundTask
 from starlette.websockets import WebSocketDisconnect
 
-from footlab.server.connections import FULL_PATH, SESSION_PATH, close_reason
-from footlab.server.labcluster import LabCluster, LabFull
+from footlab.server.connections import FULL_PATH, SESSION_PATH, VIEWER_PATH, close_reason
+from footlab.server.labcluster import LabCluster, LabFull, NoSuchSession
 
 log = logging.getLogger("footlab.proxy")
 
 PREFIX = "/lab"
+WATCH = "watch"  # /lab/watch/<session id>/: a session's read-only view
 PASS_REQUEST = (
     "accept",
     "accept-encoding",
@@ -109,7 +112,9 @@ async def lab_http(request: Request, path: str) -> Response:
     port = None if lab is None else await lab.any_port()
     if lab is None or port is None:
         return JSONResponse({"detail": "the lab is not running on this server"}, status_code=503)
-    if path in ("", "index.html") and await lab.full():
+    if path.startswith(WATCH + "/"):  # a watch page: viser's same client page and assets
+        path = path[len(WATCH) + 1 :].partition("/")[2]
+    elif path in ("", "index.html") and await lab.full():
         return HTMLResponse(full_page(await _full_message(lab)), status_code=503)
     headers = {k: v for k, v in request.headers.items() if k.lower() in PASS_REQUEST}
     client: httpx.AsyncClient = request.app.state.http
@@ -190,6 +195,30 @@ async def lab_ws(websocket: WebSocket) -> None:
     finally:  # a browser that left (or was refused) before its session opened frees its place
         with anyio.CancelScope(shield=True):
             await lab.release(placed)
+
+
+@router.websocket(PREFIX + "/" + WATCH + "/{sid}")
+@router.websocket(PREFIX + "/" + WATCH + "/{sid}/")
+async def watch_ws(websocket: WebSocket, sid: str) -> None:
+    """A viewer of session ``sid``: relayed to that session's read-only watch server."""
+    if not origin_allowed(websocket):
+        await websocket.close(code=1008)
+        return
+    lab = _lab(websocket.app)
+    if lab is None:
+        await _refuse(websocket, INTERNAL, "the lab is not running on this server")
+        return
+    try:
+        placed = await lab.watch(sid)
+    except NoSuchSession:
+        # 1002: the one code whose reason viser's client shows; its page keeps retrying,
+        # and a session that has ended stays ended
+        await _refuse(websocket, RESTARTED, "The session you are watching has ended.")
+        return
+    except LabFull as e:
+        await _refuse(websocket, TRY_AGAIN_LATER, e.message)
+        return
+    await relay(websocket, f"ws://127.0.0.1:{placed.viser_port}{VIEWER_PATH}{placed.token}")
 
 
 async def relay(websocket: WebSocket, url: str) -> None:

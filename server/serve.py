@@ -51,6 +51,7 @@ class ServeSettings:
     lab_workers: int = 1
     api_workers: int = 1
     max_sessions: int = 16  # in total
+    max_viewers: int = 500  # read-only viewers per lab worker
     allowed_origins: tuple[str, ...] = ()
     endpoints: tuple[Endpoint, ...] = field(default=())  # the lab workers, once started
 
@@ -217,7 +218,9 @@ def app_from_env():
     settings = ServeSettings.from_env()
     quiet_repeats()
     app = create_app(
-        lab=LabConfig(endpoints=settings.endpoints, max_sessions=settings.max_sessions),
+        lab=LabConfig(
+            endpoints=settings.endpoints, max_sessions=settings.max_sessions, max_viewers=settings.max_viewers
+        ),
         allowed_origins=list(settings.allowed_origins) or None,
     )
     _freeze()
@@ -235,13 +238,20 @@ def run(settings: ServeSettings, lab_port: int = 0) -> None:
     options = uvicorn_options(settings)
     if settings.api_workers == 1:
         app = create_app(
-            lab=LabConfig(workers=settings.lab_workers, max_sessions=settings.max_sessions, port=lab_port),
+            lab=LabConfig(
+                workers=settings.lab_workers,
+                max_sessions=settings.max_sessions,
+                max_viewers=settings.max_viewers,
+                port=lab_port,
+            ),
             allowed_origins=list(settings.allowed_origins) or None,
         )
         _freeze()
         uvicorn.run(app, **options)
         return
-    workers = LabWorkers(settings.lab_workers, settings.max_sessions, viser_port=lab_port)
+    workers = LabWorkers(
+        settings.lab_workers, settings.max_sessions, viser_port=lab_port, max_viewers=settings.max_viewers
+    )
     try:
         os.environ[ENV] = replace(settings, endpoints=tuple(workers.endpoints)).to_env()
         uvicorn.run(
