@@ -6,8 +6,10 @@ close codes, and closing one viser client with a code (viser 1.1 has no public c
 from __future__ import annotations
 
 import asyncio
+import base64
+import re
 
-SESSION_PATH = "/s/"  # + a session's reservation token
+SESSION_PATH = "/s/"  # + a session's reservation token + "/" + the page's origin, encoded
 VIEWER_PATH = "/v/"  # + a viewer's reservation token (on a session's watch server)
 FULL_PATH = "/full/"  # + the whole lab's cap: the "lab is full" page, then close 1013
 TRY_AGAIN_LATER, POLICY, INTERNAL = 1013, 1008, 1011  # WebSocket close codes
@@ -38,3 +40,18 @@ def close_client(server, cid: int, code: int, reason: str, delay: float = 0.0) -
         asyncio.ensure_future(conn.close(code, close_reason(reason)))
 
     loop.call_soon_threadsafe(loop.call_later, delay, close)
+
+
+def origin_segment(scheme: str, host: str) -> str:
+    """The page's origin (``http://host:port``) as one path segment, for the worker to build
+    the session's watch link with (it only ever shows it back to that page)."""
+    return base64.urlsafe_b64encode(f"{scheme}://{host}".encode()[:300]).decode()
+
+
+def page_origin(segment: str) -> str:
+    """The origin ``origin_segment`` encoded, or "" if it is not a plain http(s) origin."""
+    try:
+        origin = base64.urlsafe_b64decode(segment.encode()).decode()
+    except (ValueError, UnicodeDecodeError):
+        return ""
+    return origin if re.fullmatch(r"https?://[A-Za-z0-9.\-\[\]:]{1,260}", origin) else ""

@@ -110,12 +110,33 @@ def _from_browser(event) -> bool:
     return getattr(event, "client", None) is not None
 
 
+def share_text(url: str) -> str:
+    return (
+        f"**Watch this session**, read-only (a projector, other screens): [{url}]({url}) — "
+        "everyone who opens it sees what you do here, live."
+    )
+
+
+def qr_svg(url: str) -> str:
+    """The link as a QR code (an inline SVG), for phones in a lecture hall."""
+    import segno
+
+    return f'<div style="text-align:center">{segno.make(url, error="m").svg_inline(scale=4)}</div>'
+
+
 class Panels:
     """One browser's GUI, bound to its ``LabSession`` and its ``Scene`` (display options)."""
 
-    def __init__(self, client, session: LabSession, scene: Scene, actions: Actions | None = None) -> None:
+    def __init__(
+        self,
+        client,
+        session: LabSession,
+        scene: Scene,
+        actions: Actions | None = None,
+        share: str | None = None,
+    ) -> None:
         self.client, self.gui, self.session, self.scene = client, client.gui, session, scene
-        self.actions = actions
+        self.actions, self.share = actions, share
         self._lesson = 0
         self._view: tuple[str, object] | None = None  # the preset last applied and the View
         self._canvas: tuple[int, int] | None = None
@@ -184,6 +205,9 @@ class Panels:
             markers = gui.add_checkbox("CoP markers", True)
             arrows = gui.add_checkbox("Force arrows", True)
             figures = gui.add_checkbox("Left panel", True, hint="force plate, plots, gain map, compare")
+            if self.share:
+                gui.add_markdown(share_text(self.share))
+                gui.add_html(qr_svg(self.share))
         with tabs.add_tab("Export"):
             gui.add_markdown(
                 "The last minute of the run: every 20 ms the CoPs (m), torques (N m), body angle (rad), "

@@ -23,12 +23,15 @@ from footlab.server.connections import (
     SESSION_PATH,
     TRY_AGAIN_LATER,
     close_client,
+    page_origin,
     request_path,
 )
 from footlab.server.gui import Panels
 from footlab.server.scene import Scene, initial_view
 from footlab.server.scheduler import CapacityError, Costs, SessionRegistry, full_message
-from footlab.server.session import LabSession
+from footlab.server.session import Frame, LabSession
+from footlab.server.watch import IDLE_WATCH, Watch, Watches
+from footlab.sim.checks import FootlabError
 
 log = logging.getLogger("footlab.lab")
 
@@ -40,16 +43,24 @@ class LabView:
     """One browser's scene and GUI, bound to its ``LabSession``."""
 
     def __init__(
-        self, client, session: LabSession, costs: Costs | None = None, actions: Actions | None = None
+        self,
+        client,
+        session: LabSession,
+        costs: Costs | None = None,
+        actions: Actions | None = None,
+        share: str | None = None,
     ) -> None:
         self.client, self.session = client, session
         self.costs = costs or Costs()
         self.renders = 0
         self.closed = False  # set on disconnect: the scheduler stops drawing before it is joined
         self._pending: list[tuple[list, list[str]]] = []  # frames collected, not yet sent
+        self.watch: Watch | None = None  # the broadcast view of this session, while watched
+        self._frame: Frame | None = None
+        self._plots = False
         with client.atomic():
             self.scene = Scene(client.scene, session)
-            self.panels = Panels(client, session, self.scene, actions)
+            self.panels = Panels(client, session, self.scene, actions, share)
 
     def render(self, session: LabSession, plots: bool) -> None:
         """Collect what the session's current frame changes (and, when ``plots``, the panel
@@ -70,6 +81,7 @@ class LabView:
         cost["draw"] += t2 - t1
         cost["plots"] += clock() - t2
         self._pending.append((ops, f.notices))
+        self._frame, self._plots = f, self._plots or plots
 
     def flush(self) -> None:
         """Send what ``render`` collected, in one ``client.atomic()`` (one wake-up of viser)."""
@@ -86,6 +98,10 @@ class LabView:
                 self.client.add_notification(
                     "Fall" if fell else "Reset", text, auto_close_seconds=4.0, color="red" if fell else "blue"
                 )
+        watch, f = self.watch, self._frame
+        if watch is not None and f is not None:  # once for every viewer of this session
+            watch.render(f, self._plots)
+        self._plots = False
         self.costs.seconds["send"] += time.thread_time() - t0
         self.renders += 1
 
@@ -102,7 +118,12 @@ class Lab:
     """
 
     def __init__(
-        self, max_sessions: int = 16, host: str = "127.0.0.1", port: int = 0, index: int = 0
+        self,
+        max_sessions: int = 16,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        index: int = 0,
+        max_viewers: int = 500,
     ) -> None:
         import viser
 
@@ -110,6 +131,7 @@ class Lab:
         self.boot = secrets.token_hex(2)
         self.registry = SessionRegistry(max_sessions)
         self.actions = Actions()
+        self.watches = Watches(max_viewers)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(show_logo=False)
         # The default preset for a typical canvas; each browser's own canvas is framed once known.
@@ -145,14 +167,16 @@ class Lab:
         with self._lock:
             self._building.add(cid)
         try:
-            session = self.registry.open(self.sid(cid), start=False, token=path[len(SESSION_PATH) :])
+            token, _, origin = path[len(SESSION_PATH) :].partition("/")
+            session = self.registry.open(self.sid(cid), start=False, token=token)
         except CapacityError as e:
             with self._lock:
                 self._building.discard(cid)
             self._refuse(client, TRY_AGAIN_LATER, str(e), FULL)
             return
         try:
-            view = LabView(client, session, self.registry.costs, self.actions)
+            share = f"{page_origin(origin)}/lab/watch/{session.sid}/"
+            view = LabView(client, session, self.registry.costs, self.actions, share)
         except Exception:
             with self._lock:
                 gone = cid not in self._building
@@ -202,8 +226,53 @@ class Lab:
         self.registry.close(self.sid(cid))
         if session is not None:
             self.actions.forget(session)  # what its tab sent before closing is dropped
+        watch = view.watch if view is not None else None
+        if watch is not None:  # the session is gone: so is its broadcast, and its viewers
+            view.watch = None
+            watch.stop()
+
+    def watch(self, sid: str) -> tuple[int, str]:
+        """(port, token) for one more viewer of session ``sid``: its watch server (started
+        with its first viewer) and a reserved viewer's place. ``FootlabError`` if there is no
+        such session here; ``ViewersFull`` if this worker has its maximum of viewers."""
+        view = self._view(sid)
+        token = self.watches.reserve()
+        with self._lock:
+            if view.watch is None:
+                view.watch = Watch(view.session, self.watches)
+            return view.watch.port, token
+
+    def _view(self, sid: str) -> LabView:
+        prefix = f"{self.index}-{self.boot}-"
+        cid = sid[len(prefix) :] if sid.startswith(prefix) else ""
+        with self._lock:
+            view = self.views.get(int(cid)) if cid.isdigit() else None
+        if view is None or view.closed:
+            raise FootlabError(f"no live session {sid[:40]!r} on this lab worker")
+        return view
+
+    def viewers(self) -> dict[str, int]:
+        """Viewers per watched session."""
+        with self._lock:
+            return {v.session.sid: len(v.watch.viewers) for v in self.views.values() if v.watch is not None}
+
+    def stop_idle_watches(self) -> None:
+        """Stop the watch servers that have had no viewer for ``IDLE_WATCH`` s."""
+        now = time.monotonic()
+        with self._lock:
+            idle = [v for v in self.views.values() if v.watch and not v.watch.viewers]
+            idle = [v for v in idle if now - v.watch.idle_since > IDLE_WATCH]
+            watches = [v.watch for v in idle]
+            for v in idle:
+                v.watch = None
+        for w in watches:
+            w.stop()
 
     def stop(self) -> None:
         self.actions.stop()
         self.registry.close_all()
+        with self._lock:
+            watches = [v.watch for v in self.views.values() if v.watch is not None]
+        for w in watches:
+            w.stop()
         self.server.stop()

@@ -22,7 +22,7 @@ import time
 from footlab.server import wire
 from footlab.server.connections import POLICY, VIEWER_PATH, close_client, request_path
 from footlab.server.readouts import Readouts
-from footlab.server.scene import Scene
+from footlab.server.scene import Scene, initial_view
 from footlab.server.session import Frame, LabSession
 from footlab.sim.checks import FootlabError
 
@@ -30,6 +30,7 @@ log = logging.getLogger("footlab.lab")
 
 IDLE_WATCH = 30.0  # s a watch without viewers stays up (a projector's page reloading keeps it)
 VIEWER_TTL = 15.0  # s a reserved viewer's place waits for its WebSocket
+WATCH_CANVAS = (1150, 1080)  # px: a projector's 1920 x 1080 less the figures and the readout
 
 
 class ViewersFull(FootlabError):
@@ -45,6 +46,10 @@ class Watch:
         self.session, self.watches = session, watches
         self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         self.server.gui.configure_theme(show_logo=False, control_width="large")
+        view = initial_view(width=WATCH_CANVAS[0], height=WATCH_CANVAS[1])
+        self.server.initial_camera.fov = view.fov
+        self.server.initial_camera.position = view.position
+        self.server.initial_camera.look_at = view.look_at
         self.viewers: set[int] = set()
         self.idle_since = time.monotonic()
         self._lock = threading.Lock()
@@ -53,7 +58,8 @@ class Watch:
                 f"**Watching session `{session.sid}`**, read-only: what its student does appears here live."
             )
             self.scene = Scene(self.server.scene, session)
-            self.readouts = Readouts(self.server.gui, session)
+            self.readouts = Readouts(self.server.gui, session, large=True)  # read from afar
+            self.readouts.add_design()
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
 

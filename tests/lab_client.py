@@ -38,11 +38,12 @@ def decode(frame: bytes) -> list[dict]:
 
 class LabClient:
     """One headless tab on the lab's viser server at ``port``, in the place ``token`` reserved
-    (``registry.reserve()``: what the app's proxy does before it opens a browser's socket)."""
+    (``registry.reserve()``: what the app's proxy does before it opens a browser's socket), or
+    at ``url`` (e.g. the app's own ``ws://.../lab`` or a watch link)."""
 
-    def __init__(self, port: int, token: str) -> None:
+    def __init__(self, port: int | None = None, token: str | None = None, url: str | None = None) -> None:
         self.ws = connect(
-            f"ws://127.0.0.1:{port}/s/{token}",
+            url or f"ws://127.0.0.1:{port}/s/{token}",
             subprotocols=[f"viser-v{viser.__version__}"],
             max_size=None,
             open_timeout=20,

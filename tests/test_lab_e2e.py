@@ -251,6 +251,45 @@ def test_lab_in_a_real_browser(lab_app):
         poll(lambda: not sessions(base)["sessions"], 5)
 
 
+def test_a_watch_link_follows_the_session_read_only(lab_app):
+    """A lecturer opens a session's watch link in a second page: it shows that session's
+    scene and readouts live, follows a case change made in the first page, and has no
+    controls that would change it."""
+    _, base, ctx = lab_app
+    page = ctx.new_page()
+    watcher = ctx.new_page()
+    try:
+        page.set_viewport_size({"width": 1366, "height": 768})
+        page.goto(base + "/lab/")
+        case = control(page, "Controller case")
+        row = poll(lambda: sessions(base)["sessions"])
+        assert len(row) == 1, row
+        page.get_by_role("tab", name="Display").click()  # the page shows its own watch link
+        link = page.locator(f'a[href$="{row[0]["watch_url"]}"]')
+        link.first.wait_for(timeout=10_000)
+        assert link.first.get_attribute("href") == base + row[0]["watch_url"]
+        watcher.set_viewport_size({"width": 1920, "height": 1080})
+        watcher.goto(base + row[0]["watch_url"])
+        watcher.locator("canvas").first.wait_for(timeout=30_000)
+        status = watcher.get_by_text(re.compile(r"case\s+4 coupled"))
+        status.first.wait_for(timeout=30_000)
+        assert poll(lambda: sessions(base)["sessions"][0]["viewers"] == 1), sessions(base)
+        assert watcher.locator('label:has-text("Controller case")').count() == 0, "a watch page has no controls"
+
+        case.click()
+        page.get_by_role("option", name="difference", exact=True).click()
+        watcher.get_by_text(re.compile(r"case\s+2 difference")).first.wait_for(timeout=15_000)
+        close = watcher.locator(".mantine-Notification-root button")  # software WebGL's notice
+        if poll(lambda: close.count() > 0, 5):
+            close.first.click()
+        ARTIFACTS.mkdir(exist_ok=True)
+        watcher.screenshot(path=str(ARTIFACTS / "lab-1920-watch.png"))
+    finally:
+        watcher.close()
+        page.close()
+        poll(lambda: not sessions(base)["sessions"], 5)
+
+
 def test_views_and_cases_at_a_projectors_resolutions(lab_app):
     """One page, resized from 1366 x 768 to 1920 x 1080 (the view is framed again for the new
     canvas); at each size the default view, then each paper case after ~8 s of sim time (at
