@@ -22,7 +22,8 @@ What a visitor sees when something is wrong:
   message saying so (the only close code whose reason viser's client shows); the client
   reconnects by itself and is placed on a live worker, with a fresh session;
 - a browser message over ``MAX_MESSAGE`` bytes: close 1009 (no GUI message needs more than
-  a few KiB); a WebSocket that sends nothing within ``HELLO_TIMEOUT`` s (viser's client
+  a few KiB); a flood of messages: coalesced per widget and dropped beyond a budget
+  (``server.throttle``), so one tab cannot take the worker's time from the others; a WebSocket that sends nothing within ``HELLO_TIMEOUT`` s (viser's client
   sends its camera at once): closed, so idle sockets cannot pile up;
 - an ``Origin`` that is not this app's own (or one listed in FOOTLAB_CORS_ORIGINS /
   ``--allowed-origins``): refused (HTTP 403), so another site's page cannot drive a
@@ -46,6 +47,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from footlab.server.connections import FULL_PATH, SESSION_PATH, VIEWER_PATH, close_reason, origin_segment
 from footlab.server.labcluster import LabCluster, LabFull, NoSuchSession
+from footlab.server.throttle import Throttle
 
 log = logging.getLogger("footlab.proxy")
 
@@ -258,6 +260,7 @@ async def pipe(websocket: WebSocket, upstream) -> None:
     if the app is cancelled."""
     lost = (websockets.ConnectionClosed, WebSocketDisconnect, OSError)
     ours: tuple[int, str] | None = None  # a close the proxy decided on: (code, reason)
+    throttle = Throttle(upstream.send)  # GUI and camera updates coalesced, within a budget
 
     async with anyio.create_task_group() as tg:
 
@@ -280,10 +283,11 @@ async def pipe(websocket: WebSocket, upstream) -> None:
                     if len(data) > MAX_MESSAGE:
                         ours = (TOO_BIG, f"message of {len(data)} bytes; the limit is {MAX_MESSAGE}")
                         return
-                    await upstream.send(data)
+                    await throttle.put(data)
             except lost:
                 pass
             finally:
+                throttle.close()
                 tg.cancel_scope.cancel()
 
         async def lab_to_browser() -> None:
