@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import socket
@@ -82,12 +83,14 @@ def decode(frame: bytes) -> list[dict]:
 
 
 class Client:
-    """One headless browser tab: counts what it receives; ``case`` set as a browser would."""
+    """One headless browser tab: counts what it receives; ``case`` set as a browser would;
+    ``push``: clicks *Push forward* that often (s), so the biped keeps moving."""
 
-    def __init__(self, url: str, proto: str, case: str | None = None):
-        self.url, self.proto, self.case = url, proto, case
+    def __init__(self, url: str, proto: str, case: str | None = None, push: float | None = None):
+        self.url, self.proto, self.case, self.push = url, proto, case, push
         self.messages = self.bytes = 0
         self.case_set = case is None
+        self._push_button: str | None = None
 
     async def run(self, stop: asyncio.Event) -> None:
         async with websockets.connect(
@@ -95,6 +98,16 @@ class Client:
         ) as ws:
             await ws.send(HELLO)
             reader = asyncio.create_task(self._read(ws))
+            while self.push and not stop.is_set():
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), self.push)
+                if self._push_button and not stop.is_set():
+                    click = {
+                        "type": "GuiUpdateMessage",
+                        "uuid": self._push_button,
+                        "updates": {"value": True},
+                    }
+                    await ws.send(msgspec.msgpack.encode(click))
             await stop.wait()
             reader.cancel()
 
@@ -102,10 +115,16 @@ class Client:
         async for m in ws:
             self.messages += 1
             self.bytes += len(m)
-            if not self.case_set and isinstance(m, bytes):
+            if (not self.case_set or (self.push and not self._push_button)) and isinstance(m, bytes):
                 for msg in decode(m):
                     label = (msg.get("props") or {}).get("label")
-                    if msg.get("type") == "GuiDropdownMessage" and label == "Controller case":
+                    if msg.get("type") == "GuiButtonMessage" and label == "Push forward":
+                        self._push_button = msg["uuid"]
+                    if (
+                        not self.case_set
+                        and msg.get("type") == "GuiDropdownMessage"
+                        and label == "Controller case"
+                    ):
                         update = {
                             "type": "GuiUpdateMessage",
                             "uuid": msg["uuid"],
@@ -266,6 +285,45 @@ def serve(workers: int, cap: int):
     raise SystemExit("footlab serve did not start within 60 s")
 
 
+async def presenter(base: str, n: int, seconds: float, proto: str) -> dict:
+    """One student's moving session (coupled, pushed every 0.4 s) and ``n`` viewers of its
+    watch link: the session's real-time factor and scene rate, each viewer's update rate."""
+    stop = asyncio.Event()
+    student = Client(base.replace("http://", "ws://") + "/lab", proto, push=0.4)
+    tasks = [asyncio.create_task(student.run(stop))]
+    t0 = time.monotonic()
+    while not (rows := (await asyncio.to_thread(get, base + "/api/lab/sessions"))["sessions"]):
+        if time.monotonic() - t0 > 30:
+            raise RuntimeError("the student's session did not open")
+        await asyncio.sleep(0.2)
+    watch = base.replace("http://", "ws://") + rows[0]["watch_url"].rstrip("/")
+    viewers = [Client(watch, proto) for _ in range(n)]
+    tasks += [asyncio.create_task(v.run(stop)) for v in viewers]
+    t0 = time.monotonic()
+    while (await asyncio.to_thread(get, base + "/api/lab/sessions"))["sessions"][0]["viewers"] < n:
+        if time.monotonic() - t0 > 60:
+            raise RuntimeError(f"only {rows[0]['viewers']} of {n} viewers attached in 60 s")
+        await asyncio.sleep(0.3)
+    await asyncio.sleep(3.5)
+    m0 = [v.messages for v in viewers]
+    w0 = time.monotonic()
+    samples = []
+    while time.monotonic() - w0 < seconds:
+        await asyncio.sleep(1.0)
+        samples.append((await asyncio.to_thread(get, base + "/api/lab/sessions"))["sessions"][0])
+    wall = time.monotonic() - w0
+    rates = sorted((v.messages - m) / wall for v, m in zip(viewers, m0, strict=True))
+    stop.set()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    return {
+        "viewers": n,
+        "rtf_min": min(s["real_time_factor"] or 0.0 for s in samples),
+        "scene_hz_min": min(s["scene_rate"] or 0.0 for s in samples),
+        "viewer_hz_min": rates[0],
+        "viewer_hz_median": rates[len(rates) // 2],
+    }
+
+
 def held(results: list[dict]) -> int:
     """The largest count of which every session ran in real time (0 if none)."""
     return max((r["n"] for r in results if r["real_time_sessions"] == r["n"]), default=0)
@@ -279,9 +337,36 @@ def main() -> int:
     ap.add_argument("--counts", default="20,28,36,40,44,48", help="session counts to try")
     ap.add_argument("--seconds", type=float, default=8.0, help="measurement window per count")
     ap.add_argument("--no-mix", action="store_true", help="every tab on coupled (default: half independent)")
+    ap.add_argument(
+        "--viewers",
+        help="instead: one moving session watched by each of these counts of viewers, e.g. 100,200 "
+        "(goals: the session >= 0.97x real time, viewers >= 20 Hz at 100 and >= 10 Hz at 200)",
+    )
     args = ap.parse_args()
     counts = [int(c) for c in args.counts.split(",")]
     mix = not args.no_mix
+    if args.viewers:
+        import viser
+
+        proto = f"viser-v{viser.__version__}"
+        base, proc = (args.url, None) if args.url else serve(1, 2)
+        try:
+            print(
+                f"{'viewers':>8} {'session RTF min':>16} {'scene Hz min':>13} {'viewer Hz min':>14} {'median':>7}"
+            )
+            for n in [int(x) for x in args.viewers.split(",")]:
+                r = asyncio.run(presenter(base, n, args.seconds, proto))
+                print(
+                    f"{n:>8} {r['rtf_min']:>16.3f} {r['scene_hz_min']:>13.1f} {r['viewer_hz_min']:>14.1f} "
+                    f"{r['viewer_hz_median']:>7.1f}",
+                    flush=True,
+                )
+                time.sleep(2)
+        finally:
+            if proc is not None:
+                proc.terminate()
+                proc.wait(20)
+        return 0
     cost = physics_cost(mix)
     cores = len(os.sched_getaffinity(0))
     ceiling = cores / cost

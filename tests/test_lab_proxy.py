@@ -151,7 +151,10 @@ def test_a_session_opens_runs_and_is_freed_when_its_tab_closes(lab2):
 def test_a_version_mismatch_close_reaches_the_browser(lab2):
     async def go():
         ws = await websockets.connect(ws_url(lab2[0], "/lab/"), subprotocols=["viser-v0.0.0"])
-        await ws.send(camera_hello())
+        try:  # viser may close before this hello goes out
+            await ws.send(camera_hello())
+        except websockets.ConnectionClosed as e:
+            return e.rcvd
         return await closed(ws)
 
     rcvd = asyncio.run(go())
