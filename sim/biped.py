@@ -339,7 +339,6 @@ def mjcf(p: BipedParams) -> str:
       <inertial pos="{com[0]:.9g} {com[1]:.9g} {com[2]:.9g}" mass="{M:.9g}" diaginertia="{inertia[0]:.9g} {inertia[1]:.9g} {inertia[2]:.9g}"/>
       {"".join(vis)}
       <geom name="body_collision" class="body_collision" type="capsule" fromto="0 0 {0.3 * H:.6g} 0 0 {0.95 * H:.6g}" size="{0.07 * H:.6g}"/>
-      <site name="imu" pos="0 0 {com[2]:.6g}" size="0.01"/>
       {"".join(feet)}
     </body>
   </worldbody>

@@ -36,8 +36,7 @@ from footlab.sim.checks import (
     check_weight_stack,
     check_weights,
 )
-from footlab.sim.lqr import dlqr_batch
-from footlab.sim.lqr import prepare as prepare_solver
+from footlab.sim.lqr import dlqr_batch, solver_kernel
 from footlab.sim.model import common_states, integrator_plant, plant
 from footlab.sim.params import BalanceParams
 from footlab.sim.structure import Structure, analyse, analyse_columns
@@ -158,7 +157,7 @@ def prepare(feet: Iterable[int] = (2,)) -> None:
     for f in feet:
         for case in CASES:
             if case != "robot" and (f == 2 or case in ANY_FEET):
-                prepare_solver(*weight_shapes(case, f))
+                solver_kernel(*weight_shapes(case, f))
 
 
 def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2, threads: int | None = None):

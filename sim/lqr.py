@@ -71,7 +71,7 @@ def _gain(A, B, Q, R, P) -> tuple[np.ndarray, float, bool]:
     return K, rel, bool(np.all(res**2 <= NEWTON_TOL**2 * np.outer(d, d)))
 
 
-def prepare(n: int, m: int):
+def solver_kernel(n: int, m: int):
     """The kernel for n-state, m-input problems: compiled on first use, then from numba's disk cache."""
     return kernel(max(n, m))
 
@@ -80,7 +80,7 @@ def _solve(A, B, Q, R, alpha) -> tuple[np.ndarray, ...]:
     """(P, K, rel) of one stack by the compiled kernel (shift, doubling, Newton steps, checks)."""
     (N, n, _), m = A.shape, B.shape[-1]
     P, K, rel = np.empty((N, n, n)), np.empty((N, m, n)), np.empty(N)
-    prepare(n, m)(*(np.ascontiguousarray(x) for x in (A, B, Q, R, alpha)), P, K, rel)
+    solver_kernel(n, m)(*(np.ascontiguousarray(x) for x in (A, B, Q, R, alpha)), P, K, rel)
     return P, K, rel
 
 
@@ -212,7 +212,9 @@ def diagnose(A, B, Q, state_names: list[str] | None = None) -> str | None:
     n = A.shape[0]
     names = state_names or [f"x{i}" for i in range(n)]
     scale = max(1.0, float(np.max(np.abs(A))))
-    for lam, v in zip(*np.linalg.eig(A)):
+    qmax = float(np.max(np.abs(Q)))
+    lams, vecs = np.linalg.eig(A)
+    for lam, v in zip(lams, vecs.T):  # the eigenvectors are the columns
         if abs(lam) < 1 - 1e-12:
             continue
         z = _fmt(lam)
@@ -223,9 +225,26 @@ def diagnose(A, B, Q, state_names: list[str] | None = None) -> str | None:
                 f"the system is not stabilisable: the mode at z = {z} "
                 f"({_combo(w, names)}) cannot be moved by any input"
             )
-        weight = np.linalg.norm(Q @ v) / np.linalg.norm(v)
-        qmax = float(np.max(np.abs(Q)))
-        if weight <= 1e-300:
+        # Undetectable at λ if Q v = 0 for some v with A v = λ v. eig's own eigenvector
+        # first: exact where it is a unit vector (an integrator's), so a weight of 1e-19 of
+        # Q's largest is told from none. Then, for a repeated λ, every combination of its
+        # eigenvectors: Q may weigh each one eig returns and not a combination of them
+        # (a_left + a_right but not a_left - a_right).
+        weight = float(np.linalg.norm(Q @ v) / np.linalg.norm(v))
+        unweighted = weight <= 1e-300
+        if weight > 1e-12 * qmax:
+            space = _null_space(A - lam * np.eye(n), 1e-9 * scale)
+            if space.shape[1] > 1:
+                _, s, vh = np.linalg.svd(Q @ space)
+                if s[-1] <= 1e-12 * qmax:
+                    # The least weighted mode, rounded to 12 digits: a combination such as
+                    # a_left - a_right is then exact, and its weight exactly zero if it has none
+                    # (the SVD's own value of zero is only zero to its rounding).
+                    v = space @ vh[-1].conj()
+                    v = np.round(v / v[np.argmax(np.abs(v))], 12)
+                    exact = float(np.linalg.norm(Q @ v) / np.linalg.norm(v))
+                    weight, unweighted = min(float(s[-1]), exact), exact <= 1e-300
+        if unweighted:
             return (
                 f"(A, Q) is not detectable: Q puts no weight on the mode at z = {z} "
                 f"({_combo(v, names)}), so nothing makes LQR stabilise it; give it weight in Q"
@@ -237,6 +256,12 @@ def diagnose(A, B, Q, state_names: list[str] | None = None) -> str | None:
                 "double precision can resolve; bring the weights within ~1e12 of each other"
             )
     return None
+
+
+def _null_space(M: np.ndarray, tol: float) -> np.ndarray:
+    """An orthonormal basis of the null space of M (singular values <= tol), as columns."""
+    _, s, vh = np.linalg.svd(M)
+    return vh[int(np.sum(s > tol)) :].conj().T
 
 
 def _fmt(lam: complex) -> str:

@@ -148,7 +148,7 @@ def test_batch_keeps_order_and_isolates_bad_items(client):
         {"Q": np.zeros((4, 4)).tolist()},  # not detectable
         {"params": {"g": 1e300}},  # numerically absurd
         {"case": "coupled", "feet": 3},
-        {"Q": [[1e300] * 4] * 4},  # has broken the vectorised solve itself (a singular matrix)
+        {"Q": [[1e300] * 4] * 4},  # weighs a_left + a_right, never a_left - a_right; overflows
         {"case": "difference"},
     ]
     r = client.post("/api/design/batch", json={"items": items})
@@ -164,7 +164,12 @@ def test_batch_keeps_order_and_isolates_bad_items(client):
     assert "not detectable" in res[5]["error"]
     assert set(res[6]) == {"error"}
     assert res[7]["feet"] == 3
-    assert "error" in res[8] or "K" in res[8]
+    # Q = c·11' puts no weight on a_left - a_right (Q·[0, 0, 1, -1] = 0), a mode of A at z = 1:
+    # (A, Q) is not detectable, whatever c.
+    assert res[8] == {
+        "error": "case 'coupled': (A, Q) is not detectable: Q puts no weight on the mode at z = 1 "
+        "(1·a_left -1·a_right), so nothing makes LQR stabilise it; give it weight in Q"
+    }
     assert res[9] == client.post("/api/design", json={"case": "difference"}).json()
 
 
@@ -211,32 +216,68 @@ def test_simulate_contract(client):
 
 
 def test_case1_sum_joint_cop_zero_feet_apart(client):
-    f = simulate(client, case="sum")["summary"]["final"]
-    load = BalanceParams().foot_load(2)
+    out = simulate(client, case="sum")
+    f = out["summary"]["final"]
+    p = BalanceParams()
+    load = p.foot_load(2)
     assert abs(f["cop_joint"]) < 1e-5, (
         f"joint CoP should return to the ankle, is {f['cop_joint'] * 1e3:.3f} mm"
     )
-    # The 0.5 N m miscalibration stays as a torque difference: 0.5 / load apart, 4.5 mm.
-    gap = abs(f["cop_left"] - f["cop_right"])
-    assert gap == pytest.approx(0.5 / load, rel=0.01) and gap == pytest.approx(4.5e-3, abs=0.1e-3), (
-        f"feet CoPs {gap * 1e3:.2f} mm apart, expected 0.5 N m / {load:.1f} N = {0.5 / load * 1e3:.2f} mm"
+    # The steady state by a linear solve rather than stepping, with A, B of Eqs. 3-4 (row 2 of
+    # B = ts / I) written out here: x + δ h = (A - B K) x + B d. Case 1 never sees
+    # h = a_left - a_right (K h = 0, a mode at z = 1), which drifts by δ per step while
+    # everything else holds still; any solution gives the same torques.
+    K = np.array(out["design"]["K"])
+    w2 = p.ml * p.g / p.inertia
+    A = np.array([[1, p.ts, 0, 0], [w2 * p.ts, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    B = np.array([[0, 0], [p.ts / p.inertia] * 2, [p.ts, 0], [0, p.ts]])
+    d, h = np.array([0.0, -0.5]), np.array([0.0, 0.0, 1.0, -1.0])
+    M = A - B @ K
+    assert np.abs(M @ h - h).max() < 1e-12, "a_left - a_right is case 1's hidden mode"
+    sol, *_ = np.linalg.lstsq(np.column_stack([np.eye(4) - M, h]), B @ d, rcond=None)
+    x, drift = sol[:4], sol[4]
+    assert np.abs(M @ x + B @ d - x - drift * h).max() < 1e-12, "no steady state"
+    tau = d - K @ x
+    gap = (tau[1] - tau[0]) / load  # cop_left - cop_right, cop_i = -τ_i / load
+    assert f["cop_left"] - f["cop_right"] == pytest.approx(gap, rel=1e-3), (
+        f"feet CoPs {(f['cop_left'] - f['cop_right']) * 1e3:.3f} mm apart after 10 s, "
+        f"{gap * 1e3:.3f} mm in the steady state"
     )
+    # The miscalibration stays whole as a torque difference (equal rows of K): 0.5 N m / load.
+    assert gap == pytest.approx(-0.5 / load, rel=1e-9)
+    assert round(gap * 1e3, 1) == -4.5, "the README's case table says -4.5 mm"
 
 
 def test_case2_difference_equal_torques_joint_offset(client):
     out = simulate(client, case="difference")
     f = out["summary"]["final"]
+    p = BalanceParams()
     assert f["tau_left"] == pytest.approx(f["tau_right"], abs=1e-4), "torque difference should vanish"
-    assert abs(f["cop_joint"]) > 1e-3, f"joint CoP should keep an offset, is {f['cop_joint'] * 1e3:.3f} mm"
-    assert abs(f["theta"]) > 1e-4, "the body should keep a steady lean"
+    # At rest θ̇ = 0 and the torques hold the lean, Στ = -m g l θ; the difference integrator
+    # makes them equal, so Στ = d_L + d_R - 2 P θ (K's rows [P, D, ±I, ∓I]):
+    # θ = (d_L + d_R) / (2 P - m g l), and the joint CoP -Στ / (m g) = l θ.
+    P, mgl = out["design"]["structure"]["P"], p.ml * p.g
+    theta = -0.5 / (2 * P - mgl)
+    assert f["theta"] == pytest.approx(theta, rel=1e-3), "the steady lean"
+    assert f["cop_joint"] == pytest.approx(p.length * theta, rel=1e-3), "the joint CoP of that lean"
+    # the README's case table: a lean of -1.5 mrad, the joint CoP 2.3 mm behind the ankles
+    assert (round(theta * 1e3, 1), round(p.length * theta * 1e3, 1)) == (-1.5, -2.3)
 
 
 def test_case3_independent_torques_diverge_body_upright(client):
     out = simulate(client, case="independent")
     f = out["summary"]["final"]
-    assert f["tau_left"] > 100 and f["tau_right"] < -100, (
-        f"torques should run apart, are {f['tau_left']}, {f['tau_right']}"
+    p = BalanceParams()
+    # K = [[P, D, k, 0], [P, D, 0, k]]: e = τL - τR = Δd - k (a_L - a_R), so each step
+    # e <- (1 - k ts) e from e = 0.5 N m; k < 0 makes it grow.
+    k = out["design"]["K"][0][2]
+    z = 1 - k * p.ts
+    steps = round(10.0 / p.ts)
+    assert f["tau_left"] - f["tau_right"] == pytest.approx(0.5 * z**steps, rel=1e-6), (
+        f"torques should run apart as 0.5·{z:.7f}^k N m, are {f['tau_left']}, {f['tau_right']}"
     )
+    assert f["tau_left"] > 0 > f["tau_right"], "in opposite directions"
+    assert round(z, 6) == 1.000997, "the README's case table: 0.5·1.000997^k N m"
     assert abs(f["theta"]) < 1e-4, f"body should stay upright, leans {f['theta']} rad"
     assert out["summary"]["stable"] is False
 

@@ -4,8 +4,11 @@ Bounded: a few dozen examples per operation, derandomised (tests/conftest.py), w
 minute on 2 cores. Runs through the real ASGI app.
 """
 
+import fcntl
+import os
 import warnings
 
+import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
@@ -19,10 +22,26 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's httpx/httpx2 notice at import
     from footlab.server.app import create_app
 
+from footlab.server.reproduction import LOCK
+
 app = create_app()
-# GET /api/reproduce takes no input and computes the whole report once (~10 s): it has its
-# own tests in tests/test_reproduce.py.
-schema = schemathesis.openapi.from_asgi("/openapi.json", app).exclude(path="/api/reproduce")
+schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def report_being_made(tmp_path_factory):
+    """GET /api/reproduce reads $FOOTLAB_REPORT_DIR: here a temporary one whose lock this
+    test holds, as the child making the report would. So the route answers 202 (the report
+    is being made) and starts nothing; with no lock it would start ``footlab reproduce``,
+    a child that computes for a minute and outlives the test."""
+    out = tmp_path_factory.mktemp("report")
+    fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    with pytest.MonkeyPatch.context() as m:
+        m.setenv("FOOTLAB_REPORT_DIR", str(out))
+        yield out
+    os.close(fd)
+    assert sorted(p.name for p in out.iterdir()) == [LOCK], "the fuzz started a report"
 
 
 @schema.parametrize()

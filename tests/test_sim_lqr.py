@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from mp_reference import dlqr_mp
 
-from footlab.sim import DesignError
+from footlab.sim import BalanceParams, DesignError
 from footlab.sim.design import design_arrays
-from footlab.sim.lqr import dlqr, dlqr_batch
+from footlab.sim.lqr import diagnose, dlqr, dlqr_batch
 from footlab.sim.model import integrator_plant
 
 
@@ -161,8 +161,10 @@ def test_undetectable_system_is_named():
 
 
 def test_ill_conditioned_weights_give_a_checked_answer_or_a_reason():
-    # weights from 1e-12 to 1e12: every answer must be a stabilising solution of its own
-    # Riccati equation, checked here independently; anything else must say why.
+    # Weights from 1e-12 to 1e12: every answer must be a stabilising solution of its own
+    # Riccati equation, checked here with numpy (not the kernel's arithmetic): the closed
+    # loop inside the unit disc, P symmetric positive semidefinite, K the gain of P, and the
+    # residual of A'PA - P + Q - A'PB (R + B'PB)^-1 B'PA small. Anything else must say why.
     rng = np.random.default_rng(11)
     N = 300
     Q = np.array([np.diag(q) for q in 10.0 ** rng.uniform(-12, 12, (N, 4))])
@@ -170,18 +172,77 @@ def test_ill_conditioned_weights_give_a_checked_answer_or_a_reason():
     A, B = integrator_plant(34.29, 52.39, 9.81, 0.001, np.eye(2))
     A, B = np.broadcast_to(A, (N, 4, 4)), np.broadcast_to(B, (N, 4, 2))
     sol = dlqr_batch(A, B, Q, R)
-    solved = 0
+    refused = []
     for i in range(N):
         if sol.errors[i]:
             assert "Riccati" in sol.errors[i] or "detectable" in sol.errors[i], sol.errors[i]
             assert np.isnan(sol.K[i]).all()
+            refused.append(i)
             continue
-        solved += 1
-        K, P = sol.K[i], sol.P[i]
-        assert np.max(np.abs(np.linalg.eigvals(A[i] - B[i] @ K))) < 1, f"item {i}: not stabilising"
-        K_from_P = np.linalg.solve(R[i] + B[i].T @ P @ B[i], B[i].T @ P @ A[i])
+        a, b, q, r, K, P = A[i], B[i], Q[i], R[i], sol.K[i], sol.P[i]
+        assert np.max(np.abs(np.linalg.eigvals(a - b @ K))) < 1, f"item {i}: not stabilising"
+        scale = max(1.0, np.abs(P).max())
+        assert np.abs(P - P.T).max() <= 1e-12 * scale, f"item {i}: P not symmetric"
+        assert np.linalg.eigvalsh(P)[0] >= -1e-12 * scale, f"item {i}: P not positive semidefinite"
+        K_from_P = np.linalg.solve(r + b.T @ P @ b, b.T @ P @ a)
         np.testing.assert_allclose(K, K_from_P, rtol=1e-6, atol=1e-9 * np.abs(K).max())
-    assert solved > 0.9 * N, f"only {solved}/{N} designs solved"
+        residual = a.T @ P @ a - P + q - a.T @ P @ b @ K_from_P
+        # the solver's own acceptance is 1e-9 of |P|, measured in its own arithmetic
+        assert np.abs(residual).max() <= 1e-9 * scale, (
+            f"item {i}: Riccati residual {np.abs(residual).max() / scale:.2g} of |P|"
+        )
+    # README ("Extreme weights"): 295 solved and 5 refused with numba 0.68 and numpy 2.4.
+    # The refused ones have weights 18-21 decades apart, where the compiled kernel's rounding
+    # (another CPU's FMA, another LLVM) may tip one or two either way; a solver that refuses
+    # more than that has regressed.
+    assert N - len(refused) >= 293, f"{N - len(refused)}/{N} designs solved; refused {refused}"
+
+
+def test_numerically_undetectable_weights_are_refused_with_their_reason():
+    # One of the 300 designs above: Q's weight on a_right (1.4e-8) is 1e-19 of its weight on
+    # a_left (1.2e11), far below what double precision resolves in a sum of both. Nothing
+    # solves it, and the PBH test says why, with the ratio of the two weights.
+    A, B = integrator_plant(34.29, 52.39, 9.81, 0.001, np.eye(2))
+    q = [29.17713069546272, 0.0015192555312532714, 119116289650.25601, 1.3822784531105118e-08]
+    r = [2.0081991629501693e-10, 3753303160.4994144]
+    with pytest.raises(DesignError) as e:
+        dlqr(A, B, np.diag(q), np.diag(r), ["theta", "theta_dot", "a_left", "a_right"])
+    assert str(e.value) == (
+        "(A, Q) is numerically undetectable: Q's weight on the mode at z = 1 (1·a_right) is "
+        f"{q[3] / q[2]:.1g} of its largest weight, below what double precision can resolve; "
+        "bring the weights within ~1e12 of each other"
+    )
+
+
+def test_diagnose_names_the_eigenvector_of_each_mode():
+    # Q on the integrators only leaves the pendulum's unstable mode unweighted: z = 1 + ts w,
+    # w = sqrt(m g l / I), eigenvector [1, w] (θ̇ = w θ), i.e. 1/w·θ + 1·θ̇ scaled to its
+    # largest entry.
+    p = BalanceParams()
+    A, B = integrator_plant(p.ml, p.inertia, p.g, p.ts, np.eye(2))
+    w = np.sqrt(p.ml * p.g / p.inertia)
+    why = diagnose(A, B, np.diag([0.0, 0.0, 1.0, 1.0]), ["theta", "theta_dot", "a_left", "a_right"])
+    assert why == (
+        f"(A, Q) is not detectable: Q puts no weight on the mode at z = {1 + p.ts * w:.6g} "
+        f"({1 / w:.3g}·theta +1·theta_dot), so nothing makes LQR stabilise it; give it weight in Q"
+    )
+
+
+@pytest.mark.parametrize(
+    "block, mode",
+    [([[1, 1], [1, 1]], "1·a_left -1·a_right"), ([[1, -1], [-1, 1]], "1·a_left +1·a_right")],
+    ids=["Q on the sum only", "Q on the difference only"],
+)
+def test_diagnose_finds_the_unweighted_combination_of_a_repeated_mode(block, mode):
+    # The integrators share z = 1: Q may weigh a_left and a_right each (the eigenvectors eig
+    # returns) and not their difference (Q weighs only their sum), or the other way round.
+    A, B = integrator_plant(34.29, 52.39, 9.81, 0.001, np.eye(2))
+    Q = np.zeros((4, 4))
+    Q[:2, :2], Q[2:, 2:] = np.eye(2), block
+    assert diagnose(A, B, Q, ["theta", "theta_dot", "a_left", "a_right"]) == (
+        f"(A, Q) is not detectable: Q puts no weight on the mode at z = 1 ({mode}), "
+        "so nothing makes LQR stabilise it; give it weight in Q"
+    )
 
 
 def test_nearly_unstabilisable_input_is_solved_or_refused_clearly():
