@@ -1,4 +1,4 @@
-# footlab: the REST API, landing page and (later) the live lab on one port.
+# footlab: the REST API, the landing page and the live lab on one port.
 #   docker build -t footlab . && docker run -p 8000:8000 footlab
 FROM python:3.11-slim
 
@@ -8,12 +8,13 @@ COPY pyproject.toml README.md __init__.py ./
 COPY sim ./sim
 COPY server ./server
 COPY static ./static
+COPY reproduce ./reproduce
 # the README's install command (tests/test_packaging.py checks they agree)
 RUN pip install --no-cache-dir .
 
 USER footlab
 # The designer's compiled kernels (numba), built now for every foot count so that a
-# container starts in a second: cached where the footlab user can write (site-packages is
+# container starts without compiling: cached where the footlab user can write (site-packages is
 # root's), and for a generic x86-64 CPU, so the cache is valid on whatever machine runs
 # the image (numba keys it by CPU; the kernels measured no slower compiled this way).
 ENV NUMBA_CACHE_DIR=/home/footlab/.cache/numba NUMBA_CPU_NAME=generic

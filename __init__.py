@@ -243,9 +243,9 @@ def simulate(
             raise FootlabError(f"{', '.join(sorted(mujoco))} need engine 'mujoco'")
         from footlab.sim.linear_sim import simulate as _linear
 
-        return _linear(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes)
+        return _linear(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes)  # type: ignore[arg-type]  # K: a gain, not a Design
     if engine == "mujoco":
         from footlab.sim.mujoco_sim import run as _mujoco
 
-        return _mujoco(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes, **mujoco)
+        return _mujoco(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes, **mujoco)  # type: ignore[arg-type]  # K: a gain, not a Design
     raise FootlabError(f"unknown engine {engine!r}: choose 'linear' or 'mujoco'")

@@ -16,8 +16,8 @@ from __future__ import annotations
 import os
 
 # One BLAS thread: the loop's LAPACK calls are on 12 x 12 matrices, where OpenBLAS's
-# threads only spin; on a busy machine they made control.dlqr 4-35x slower (0.6 ms per
-# design with one thread, 2.5-21 ms with the default). Set before numpy is imported.
+# threads only spin; on a busy machine they made control.dlqr several times slower, which
+# would flatter the ratio (README, "Benchmarks"). Set before numpy is imported.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402

@@ -1,6 +1,6 @@
 """Speed of the MuJoCo biped: raw mj_step vs the 1 kHz control-and-sensing loop.
 
-    /work/venv/bin/python benchmarks/mujoco.py [--seconds 10] [--repeats 5]
+    python benchmarks/mujoco.py [--seconds 10] [--repeats 5]
 
 Prints, from one run: raw ``mj_step`` steps/s of the model in quiet stance, steps/s of
 ``BipedSim.step`` (the case-4 controller, contact sensing and recording in the loop),

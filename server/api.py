@@ -140,7 +140,7 @@ def design_one(req: DesignRequest) -> Design:
     return d
 
 
-# Designs per coalesced solve: a few ms of CPU in a worker thread. The solver's kernel solves
+# Designs per coalesced solve, few enough that a lot holds its worker thread briefly. The kernel solves
 # every item on its own, so a design comes out the same, to the last bit, whatever arrived
 # with it (tests/test_load_coalesce.py).
 COALESCE_MAX = 32

@@ -153,7 +153,7 @@ class BatchRequest(_Strict):
     )
 
 
-MUJOCO_MAX_SECONDS = 60.0  # s of simulated time per REST request on the MuJoCo engine (~1 s of CPU)
+MUJOCO_MAX_SECONDS = 60.0  # s of simulated time per REST request on the MuJoCo engine
 
 
 class PushIn(_Strict):

@@ -39,26 +39,30 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from footlab.sim.checks import FootlabError, check_positive
 from footlab.sim.params import FALL_ANGLE, BalanceParams
 
+if TYPE_CHECKING:
+    import mujoco
+
 # Unit template: (name, mass fraction, shape, centre z / H, size / H, lateral y / H).
 # Shapes: capsule (half-length, radius), box (half x, half y, half z), sphere (radius).
 # Fractions (of a pair, for legs and arms) follow human segment tables: legs 32%,
 # trunk 50%, arms 9%, head 9%.
-SEGMENTS: tuple[tuple, ...] = (
+SEGMENTS: tuple[tuple[str, float, str, float, tuple[float, ...], float | None], ...] = (
     ("leg", 0.32, "capsule", 0.235, (0.215, 0.028), None),  # y from stance width
-    ("pelvis", 0.12, "box", 0.505, (0.045, None, 0.035), None),  # half-width from stance
+    ("pelvis", 0.12, "box", 0.505, (0.045, 0.0, 0.035), None),  # half-width from stance (no pitch effect)
     ("torso", 0.38, "box", 0.69, (0.06, 0.10, 0.15), 0.0),
     ("arm", 0.09, "capsule", 0.64, (0.16, 0.02), 0.125),
     ("head", 0.09, "sphere", 0.925, (0.065,), 0.0),
 )
 
 
-def _own_inertia(shape: str, size: tuple, mass: float) -> np.ndarray:
+def _own_inertia(shape: str, size: tuple[float, ...], mass: float) -> np.ndarray:
     """Principal inertia (xx, yy, zz) of a segment about its own centre, kg m^2."""
     if shape == "sphere":
         return np.full(3, 0.4 * mass * size[0] ** 2)
@@ -175,9 +179,8 @@ def _template() -> tuple[float, float]:
     """a = Σ f z and b = Σ f (z² + k_yy²) of the unit-height template."""
     a = b = 0.0
     for _, f, shape, z, size, _ in SEGMENTS:
-        sz = tuple(s if s is not None else 0.05 for s in size)  # lateral half-width: no pitch effect
         a += f * z
-        b += f * z**2 + _own_inertia(shape, sz, f)[1]
+        b += f * z**2 + _own_inertia(shape, size, f)[1]
     return a, b
 
 
@@ -355,7 +358,7 @@ def mjcf(p: BipedParams) -> str:
 </mujoco>"""
 
 
-def build(p: BipedParams | None = None):
+def build(p: BipedParams | None = None) -> mujoco.MjModel:
     """Compile the model of ``p`` (default parameters): a ``mujoco.MjModel``."""
     import mujoco
 

@@ -7,8 +7,12 @@ Errors name the matrix and the shape expected, in the manner of python-control's
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
+from typing import TypeVar
 
 import numpy as np
+
+T = TypeVar("T")
 
 
 class FootlabError(ValueError):
@@ -21,7 +25,7 @@ class DesignError(FootlabError):
 
 def check_matrix(
     name: str,
-    value,
+    value: object,
     shape: tuple[int, int],
     *,
     symmetric: bool = False,
@@ -66,7 +70,7 @@ def check_matrix(
     return m
 
 
-def check_weight(name: str, value, n: int, *, pd: bool = False, context: str = "") -> np.ndarray:
+def check_weight(name: str, value: object, n: int, *, pd: bool = False, context: str = "") -> np.ndarray:
     """An LQR weight: None -> identity, a length-n vector -> its diagonal, else an n x n matrix."""
     if value is None:
         return np.eye(n)
@@ -80,7 +84,7 @@ def check_weight(name: str, value, n: int, *, pd: bool = False, context: str = "
     return check_matrix(name, value, (n, n), psd=not pd, pd=pd, context=context)
 
 
-def check_vector(name: str, value, length: int, *, context: str = "") -> np.ndarray:
+def check_vector(name: str, value: object, length: int, *, context: str = "") -> np.ndarray:
     """Return ``value`` as a finite float vector of ``length``, or raise ``FootlabError``."""
     try:
         v = np.asarray(value, dtype=float)
@@ -97,17 +101,17 @@ def check_vector(name: str, value, length: int, *, context: str = "") -> np.ndar
 # Messages name the value, its unit and its limits: "push t must be finite and >= 0 s; got -1".
 
 
-def _number(name: str, value) -> float:
+def _number(name: str, value: object) -> float:
     if isinstance(value, bool):  # a bool is an int to Python, never a quantity here
         raise FootlabError(f"{name} must be a number; got {value!r}")
     try:
-        return float(value)
+        return float(value)  # type: ignore[arg-type]  # anything: what float() refuses is reported
     except (TypeError, ValueError, OverflowError):
         shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
         raise FootlabError(f"{name} must be a number; got {shown}") from None
 
 
-def check_finite(name: str, value) -> float:
+def check_finite(name: str, value: object) -> float:
     """A finite real number."""
     v = _number(name, value)
     if not math.isfinite(v):
@@ -117,7 +121,7 @@ def check_finite(name: str, value) -> float:
 
 def check_range(
     name: str,
-    value,
+    value: object,
     lo: float | None = None,
     hi: float | None = None,
     unit: str = "",
@@ -144,12 +148,12 @@ def check_range(
     raise FootlabError(f"{name} must be finite{' and ' + limits if limits.strip() else ''}; got {v}")
 
 
-def check_positive(name: str, value, unit: str = "") -> float:
+def check_positive(name: str, value: object, unit: str = "") -> float:
     """A finite, strictly positive number."""
     return check_range(name, value, 0.0, unit=unit, lo_open=True)
 
 
-def check_choice(name: str, value, choices) -> str:
+def check_choice(name: str, value: object, choices: Iterable[str]) -> str:
     """One of ``choices`` (a sequence, or a dict's keys); the message lists them all."""
     options = list(choices)
     if isinstance(value, str) and value in options:
@@ -158,7 +162,7 @@ def check_choice(name: str, value, choices) -> str:
     raise FootlabError(f"unknown {name} {shown}; choose one of {', '.join(map(repr, options))}")
 
 
-def check_type(name: str, value, kind: type, what: str):
+def check_type(name: str, value: object, kind: type[T], what: str) -> T:
     """``value`` is a ``kind``; ``what`` names it for the user (e.g. 'footlab.sim.disturbances.Push')."""
     if not isinstance(value, kind):
         raise FootlabError(f"{name} must be a {what}; got {type(value).__name__}")
@@ -260,7 +264,7 @@ def check_weight_stack(
 
 
 def check_weights(
-    name: str, values: list, n: int, *, pd: bool = False, context: str = ""
+    name: str, values: Sequence[object], n: int, *, pd: bool = False, context: str = ""
 ) -> tuple[np.ndarray, list[str | None]]:
     """``check_weight`` of each of a list of weights as given (None, diagonals, matrices, or
     anything else), the ones of the right shapes checked as two stacks (diagonals, matrices).
@@ -270,7 +274,7 @@ def check_weights(
     errors: list[str | None] = [None] * N
     diag: list[int] = []
     full: list[int] = []
-    arrays: list = [None] * N
+    arrays: dict[int, np.ndarray] = {}  # the items of the right shapes
     for k, v in enumerate(values):
         if v is None:
             continue
@@ -295,9 +299,9 @@ def check_weights(
             checked, errs = check_weight_stack(
                 name, np.stack([arrays[k] for k in rows]), n, diagonal=is_diag, pd=pd, context=context
             )
-            for k, m, e in zip(rows, checked, errs):
-                if e:
-                    errors[k] = e
+            for k, m, err in zip(rows, checked, errs):
+                if err:
+                    errors[k] = err
                 else:
                     out[k] = m
     return out, errors

@@ -16,12 +16,21 @@ the one edge) still touch:
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, overload
+
+if TYPE_CHECKING:
+    import numpy as np
+
 CONTACT_STATES = ("flat", "heel", "toe", "air")  # names of the codes 0..3
 FLAT, HEEL, TOE, AIR = range(4)
 EDGE_FRACTION = 0.25  # of the foot length: a CoP further from the ankle than this is at an end
 
 
-def contact_code(found, cop, foot_length: float):
+@overload
+def contact_code(found: float, cop: float, foot_length: float) -> int: ...
+@overload
+def contact_code(found: np.ndarray, cop: np.ndarray, foot_length: float) -> np.ndarray: ...
+def contact_code(found: Any, cop: Any, foot_length: float) -> Any:
     """The contact state code (index into ``CONTACT_STATES``) of a foot.
 
     ``found`` is the number of contact points, ``cop`` the CoP forward of the ankle (m;

@@ -25,8 +25,10 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from functools import cache
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from footlab.sim.checks import (
     DesignError,
@@ -69,7 +71,7 @@ class Native:
 
 # The closed-loop poles of these designs lie within ~0.01-100 rad/s (the benchmark's random
 # designs); shifting the doubling by about their geometric middle maps them well inside the
-# unit disc (sim/lqr.py) and more than halves its iterations (10 at most instead of 22).
+# unit disc (sim/lqr.py), which cuts its iterations (README, "The gain designer").
 SHIFT_RATE = 1.0  # rad/s
 
 
@@ -147,20 +149,32 @@ def to_common(case: str, K_native: np.ndarray, feet: int = 2) -> np.ndarray:
         for i in range(feet):
             K[..., i, 2 + i] = K_native[..., 0, 2]
         return K
-    return nat.share @ K_native @ nat.T
+    common: np.ndarray = nat.share @ K_native @ nat.T
+    return common
 
 
 def prepare(feet: Iterable[int] = (2,)) -> None:
     """Compile, or load from numba's disk cache, the solver kernels every case needs for
-    each count of ``feet``: seconds per size on the first run after an install, ~0.1 s after
-    that. ``footlab serve`` calls it at start, so no request waits for a compile."""
+    each count of ``feet``: a compile per size on the first run after an install, a load from
+    the cache after that. ``footlab serve`` calls it at start, so no request waits for a
+    compile."""
     for f in feet:
         for case in CASES:
             if case != "robot" and (f == 2 or case in ANY_FEET):
                 solver_kernel(*weight_shapes(case, f))
 
 
-def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2, threads: int | None = None):
+def design_arrays(
+    case: str,
+    ml: ArrayLike,
+    inertia: ArrayLike,
+    g: ArrayLike,
+    ts: ArrayLike,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
+    feet: int = 2,
+    threads: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, list[str | None]]:
     """Vectorised design of one case over N parameter sets and weights.
 
     Parameters are arrays [N] (or scalars, broadcast); Q [N, n, n] or [n, n]; R [N, m, m] or
@@ -169,27 +183,27 @@ def design_arrays(case: str, ml, inertia, g, ts, Q=None, R=None, feet: int = 2, 
     [N, m, n], errors [N]).
     """
     nat = native(case, feet)
-    ml, inertia, g, ts = np.broadcast_arrays(
+    mls, inertias, gs, tss = np.broadcast_arrays(
         *(np.atleast_1d(np.asarray(v, float)) for v in (ml, inertia, g, ts))
     )
-    N = ml.shape[0]
+    N = mls.shape[0]
     n, m = len(nat.states), nat.mix.shape[1]
     if case == "robot":
         Kn = np.broadcast_to(K_ROBOT, (N, 2, 4)).copy()
         return Kn.copy(), Kn, [None] * N
     with np.errstate(all="ignore"):  # extreme parameters overflow: dlqr_batch refuses those items
-        A, B = integrator_plant(ml * nat.mass_scale, inertia * nat.mass_scale, g, ts, nat.mix)
-    Q = np.broadcast_to(np.eye(n) if Q is None else np.asarray(Q, float), (N, n, n))
-    R = np.broadcast_to(np.eye(m) if R is None else np.asarray(R, float), (N, m, m))
-    sol = dlqr_batch(A, B, Q, R, nat.states, threads, shift=1.0 - SHIFT_RATE * ts)
+        A, B = integrator_plant(mls * nat.mass_scale, inertias * nat.mass_scale, gs, tss, nat.mix)
+    Qs = np.broadcast_to(np.eye(n) if Q is None else np.asarray(Q, float), (N, n, n))
+    Rs = np.broadcast_to(np.eye(m) if R is None else np.asarray(R, float), (N, m, m))
+    sol = dlqr_batch(A, B, Qs, Rs, nat.states, threads, shift=1.0 - SHIFT_RATE * tss)
     return to_common(case, sol.K, feet), sol.K, sol.errors
 
 
 def design(
     case: str = "coupled",
     params: BalanceParams | None = None,
-    Q=None,
-    R=None,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
     feet: int = 2,
 ) -> Design:
     """Design ``case`` on ``params`` with weights Q, R on its native state (default identity).
@@ -203,25 +217,39 @@ def design(
     return result
 
 
-def from_gains(K, params: BalanceParams | None = None, feet: int = 2, case: str = "custom") -> Design:
+def from_gains(
+    K: ArrayLike, params: BalanceParams | None = None, feet: int = 2, case: str = "custom"
+) -> Design:
     """A ``Design`` for a gain typed by the user, u = -K x on the common state."""
     params = params or BalanceParams()
     native("coupled", feet)  # checks feet
-    K = check_matrix("K", K, (feet, feet + 2), context=f"(one row per ankle, states {common_states(feet)})")
+    gain = check_matrix(
+        "K", K, (feet, feet + 2), context=f"(one row per ankle, states {common_states(feet)})"
+    )
     with np.errstate(all="ignore"):  # extreme parameters overflow the plant: NaN poles, not stable
         A, B = plant(params, feet)
     states = common_states(feet)
-    return Design(case, params, feet, states, K, states, K, None, None, analyse(K, A, B))
+    return Design(case, params, feet, states, gain, states, gain, None, None, analyse(gain, A, B))
 
 
-def _request_parts(case: str = "coupled", params=None, Q=None, R=None, feet: int = 2):
+# One request's (case, params, feet, Q, R), the weights as given (checked as stacks later).
+_Parts = tuple[str, BalanceParams, int, object, object]
+
+
+def _request_parts(
+    case: str = "coupled",
+    params: BalanceParams | dict[str, Any] | None = None,
+    Q: object = None,
+    R: object = None,
+    feet: int = 2,
+) -> _Parts:
     """(case, params, feet, Q, R) of one request, everything but the weights checked (params
     first, then case and feet); raises ``FootlabError``."""
-    params = params if isinstance(params, BalanceParams) else BalanceParams(**(params or {}))
+    p = params if isinstance(params, BalanceParams) else BalanceParams(**(params or {}))
     native(case, feet)
     if case == "robot" and (Q is not None or R is not None):
         raise FootlabError("case 'robot' uses the fixed gains of Eq. 10; Q and R do not apply")
-    return case, params, feet, Q, R
+    return case, p, feet, Q, R
 
 
 def _q_context(case: str, feet: int) -> str:
@@ -249,6 +277,8 @@ class BatchGroup:
         if t.errors[j]:
             return DesignError(t.errors[j])
         c = t.structure
+        if c is None or t.poles is None or t.hidden is None or t.stable is None:
+            raise ValueError("BatchGroup.design needs an analysed table (design_groups(..., analyse=True))")
         cc = float(c["cross_coupling"][j])
         s = Structure(
             P=float(c["P"][j]),
@@ -271,14 +301,14 @@ class BatchGroup:
 
 
 def design_groups(
-    requests: list[dict], analyse: bool = True
+    requests: list[dict[str, Any]], analyse: bool = True
 ) -> tuple[list[FootlabError | None], list[BatchGroup]]:
     """``design_batch``'s work, as columns: per request the ``FootlabError`` its checks raised
     (or None), and per (case, feet) one ``BatchGroup`` of the others, checked as stacks
     (``sim.checks.check_weights``) and solved as one table (analysed unless ``analyse`` is
     False: then ``BatchGroup.design`` is not available, only the gains)."""
     failed: list[FootlabError | None] = [None] * len(requests)
-    grouped: dict[tuple[str, int], list[tuple[int, tuple]]] = {}
+    grouped: dict[tuple[str, int], list[tuple[int, _Parts]]] = {}
     for i, req in enumerate(requests):
         try:
             parts = _request_parts(**req)
@@ -317,7 +347,7 @@ def design_groups(
     return failed, groups
 
 
-def design_batch(requests: list[dict]) -> list[Design | FootlabError]:
+def design_batch(requests: list[dict[str, Any]]) -> list[Design | FootlabError]:
     """Design many requests (dicts of ``design``'s arguments) in as few vectorised solves as
     possible: requests are grouped by (case, feet), the weights of a group are checked as
     stacks and each group is one table (``design_groups``).
@@ -374,7 +404,7 @@ class DesignTable:
         return len(self.errors)
 
 
-def _rows(name: str, value, item_ndim: int) -> np.ndarray:
+def _rows(name: str, value: object, item_ndim: int) -> np.ndarray:
     """``value`` as a float array with one leading axis of rows (one item: one row)."""
     try:
         a = np.asarray(value, dtype=float)
@@ -390,7 +420,7 @@ def _rows(name: str, value, item_ndim: int) -> np.ndarray:
     return a
 
 
-def _is_vector(value) -> bool:
+def _is_vector(value: ArrayLike) -> bool:
     try:
         return np.ndim(value) == 1
     except ValueError:  # ragged nesting: _rows refuses it with its message
@@ -399,10 +429,11 @@ def _is_vector(value) -> bool:
 
 def _refuse(name: str, errors: list[str | None], rows: int) -> None:
     """Raise ``FootlabError`` for the first bad row of a column, naming how many are bad."""
-    if not any(errors):
+    bad = [(k, e) for k, e in enumerate(errors) if e]
+    if not bad:
         return
-    bad = [k for k, e in enumerate(errors) if e]
-    first = errors[bad[0]] if rows == 1 else f"{name} row {bad[0]}: {errors[bad[0]]}"
+    k, e = bad[0]
+    first = e if rows == 1 else f"{name} row {k}: {e}"
     more = f" ({len(bad) - 1} more row{'s' * (len(bad) > 2)} of {name} invalid too)" if len(bad) > 1 else ""
     raise FootlabError(first + more)
 
@@ -410,14 +441,14 @@ def _refuse(name: str, errors: list[str | None], rows: int) -> None:
 def design_table(
     case: str = "coupled",
     *,
-    ml=None,
-    inertia=None,
-    g=None,
-    ts=None,
-    Q=None,
-    R=None,
-    Q_diag=None,
-    R_diag=None,
+    ml: ArrayLike | None = None,
+    inertia: ArrayLike | None = None,
+    g: ArrayLike | None = None,
+    ts: ArrayLike | None = None,
+    Q: ArrayLike | None = None,
+    R: ArrayLike | None = None,
+    Q_diag: ArrayLike | None = None,
+    R_diag: ArrayLike | None = None,
     feet: int = 2,
     analyse: bool = True,
     threads: int | None = None,
@@ -446,8 +477,9 @@ def design_table(
     for w in ("Q", "R"):
         if weights[w] is not None and weights[f"{w}_diag"] is not None:
             raise FootlabError(f"give {w} or {w}_diag, not both")
-        if weights[w] is not None and _is_vector(weights[w]):  # a diagonal, as design() takes it
-            weights[f"{w}_diag"], weights[w] = weights[w], None
+        value = weights[w]
+        if value is not None and _is_vector(value):  # a diagonal, as design() takes it
+            weights[f"{w}_diag"], weights[w] = value, None
     given = {k: v for k, v in weights.items() if v is not None}
     if case == "robot" and given:
         raise FootlabError("case 'robot' uses the fixed gains of Eq. 10; Q and R do not apply")
@@ -466,8 +498,10 @@ def design_table(
     for k, unit in (("ml", "kg m"), ("inertia", "kg m^2"), ("g", "m/s^2"), ("ts", "s")):
         _refuse(k, check_positive_stack(k, cols[k], unit), len(cols[k]))
     too_long: list[str | None] = [None] * len(cols["ts"])
-    for k in np.flatnonzero(cols["ts"] > TS_MAX):
-        too_long[k] = f"ts must be <= {TS_MAX:g} s for the Euler model of Eq. 3; got {float(cols['ts'][k])}"
+    for row in np.flatnonzero(cols["ts"] > TS_MAX):
+        too_long[row] = (
+            f"ts must be <= {TS_MAX:g} s for the Euler model of Eq. 3; got {float(cols['ts'][row])}"
+        )
     _refuse("ts", too_long, len(cols["ts"]))
     Qs = Rs = None
     if case != "robot":
@@ -488,7 +522,18 @@ def design_table(
     return _solve_rows(case, feet, N, p, Qs, Rs, analyse=analyse, threads=threads, progress=progress)
 
 
-def _solve_rows(case, feet, N, p, Qs, Rs, *, analyse=True, threads=None, progress=None) -> DesignTable:
+def _solve_rows(
+    case: str,
+    feet: int,
+    N: int,
+    p: list[np.ndarray],
+    Qs: np.ndarray | None,
+    Rs: np.ndarray | None,
+    *,
+    analyse: bool = True,
+    threads: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> DesignTable:
     """The ``DesignTable`` of N checked rows: p = [ml, inertia, g, ts] arrays and weight
     stacks Qs, Rs (None for fixed gains), each of 1 row (for all) or N, in chunks."""
     nat = native(case, feet)
@@ -496,7 +541,7 @@ def _solve_rows(case, feet, N, p, Qs, Rs, *, analyse=True, threads=None, progres
     K = np.full((N, feet, feet + 2), np.nan)
     Kn = np.full((N, m, n), np.nan)
     errors: list[str | None] = [None] * N
-    out = {}
+    out: dict[str, np.ndarray] = {}
     if analyse:
         out = {"poles": np.full((N, feet + 2), np.nan, complex), "hidden": np.zeros((N, feet + 2), bool)}
         out |= {f: np.full(N, np.nan) for f in STRUCTURE_FIELDS}
@@ -506,13 +551,16 @@ def _solve_rows(case, feet, N, p, Qs, Rs, *, analyse=True, threads=None, progres
         rows = slice(start, min(N, start + TABLE_CHUNK))
         c = rows.stop - start
 
-        def take(a, c=c, rows=rows):  # this chunk of a column of 1 or N rows
+        def take(a: np.ndarray, c: int = c, rows: slice = rows) -> np.ndarray:  # this chunk of a column
             return np.broadcast_to(a, (c, *a.shape[1:])) if len(a) == 1 else a[rows]
 
-        pc = [take(x) for x in p]
+        ml, inertia, g, ts = (take(x) for x in p)
         Kc, Knc, errs = design_arrays(
             case,
-            *pc,
+            ml,
+            inertia,
+            g,
+            ts,
             Q=None if Qs is None else take(Qs),
             R=None if Rs is None else take(Rs),
             feet=feet,
@@ -525,7 +573,7 @@ def _solve_rows(case, feet, N, p, Qs, Rs, *, analyse=True, threads=None, progres
             solved = np.flatnonzero([not e for e in errs]) if any(errs) else np.arange(c)
             if solved.size:
                 with np.errstate(all="ignore"):
-                    A, B = integrator_plant(*(x[solved] for x in pc), np.eye(feet))
+                    A, B = integrator_plant(ml[solved], inertia[solved], g[solved], ts[solved], np.eye(feet))
                 for f, col in analyse_columns(Kc[solved], A, B).items():
                     out[f][start + solved] = col
         if progress is not None:

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from footlab.sim.checks import FootlabError, check_matrix, check_positive, check_vector
 from footlab.sim.disturbances import DEFAULT_OFFSETS, Push, check_pushes, push_forces
@@ -55,10 +56,10 @@ def _scan(b: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 
 def simulate(
-    K,
+    K: ArrayLike,
     params: BalanceParams | None = None,
-    offsets=None,
-    x0=None,
+    offsets: ArrayLike | None = None,
+    x0: ArrayLike | None = None,
     duration: float = 10.0,
     pushes: Sequence[Push] = (),
 ) -> Run:

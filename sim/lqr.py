@@ -8,9 +8,10 @@ small linear solve per iteration. A stack of N problems is one call of a compile
 1. A Möbius shift z -> (z - α)/(1 - αz) of the symplectic pencil. It maps the unit disc
    onto itself, so the stabilising solution is the same, but it moves the eigenvalues:
    a finely sampled plant has its closed-loop poles at z ≈ 1 - s·ts, which the plain
-   doubling needs 16-22 iterations to square away at ts = 1 ms; with α = 1 - c·ts they
-   land at ≈ (c - s)/(c + s), well inside the disc, and it needs 5-10. (It is the
-   discrete form of the Cayley transform that SDA uses for continuous-time equations.)
+   doubling needs many iterations to square away; with α = 1 - c·ts they land at
+   ≈ (c - s)/(c + s), well inside the disc, and it needs a fraction of them (README, "The
+   gain designer"). (It is the discrete form of the Cayley transform that SDA uses for
+   continuous-time equations.)
 2. The doubling on the shifted pencil, to ~1e-6.
 3. Newton-Kleinman (Hewer) steps, whose Stein equations are solved by the same shifted
    doubling (Smith's method): one, or up to four while the residual is large on some
@@ -34,12 +35,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from footlab.sim.checks import DesignError
-from footlab.sim.lqr_kernel import NEWTON_TOL, kernel
+from footlab.sim.lqr_kernel import NEWTON_TOL, Kernel, kernel
 
 _RESIDUAL_TOL = 1e-9  # relative Riccati residual accepted
-_THREAD_MIN = 256  # items per thread below which splitting costs more than it saves (~3 µs each)
+_THREAD_MIN = 256  # items per thread below which splitting costs more than it saves
 _pools: dict[int, ThreadPoolExecutor] = {}
 
 
@@ -57,7 +59,9 @@ class BatchSolution:
     errors: list[str | None]
 
 
-def _gain(A, B, Q, R, P) -> tuple[np.ndarray, float, bool]:
+def _gain(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, P: np.ndarray
+) -> tuple[np.ndarray, float, bool]:
     """For one problem: K = (R + B'PB)^-1 B'PA, the relative Riccati residual, and whether
     the residual is small on each state's own scale (the kernel's test for more Newton steps)."""
     BtP = B.T @ P
@@ -71,21 +75,30 @@ def _gain(A, B, Q, R, P) -> tuple[np.ndarray, float, bool]:
     return K, rel, bool(np.all(res**2 <= NEWTON_TOL**2 * np.outer(d, d)))
 
 
-def solver_kernel(n: int, m: int):
+def solver_kernel(n: int, m: int) -> Kernel:
     """The kernel for n-state, m-input problems: compiled on first use, then from numba's disk cache."""
     return kernel(max(n, m))
 
 
-def _solve(A, B, Q, R, alpha) -> tuple[np.ndarray, ...]:
+def _solve(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, alpha: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(P, K, rel) of one stack by the compiled kernel (shift, doubling, Newton steps, checks)."""
     (N, n, _), m = A.shape, B.shape[-1]
     P, K, rel = np.empty((N, n, n)), np.empty((N, m, n)), np.empty(N)
-    solver_kernel(n, m)(*(np.ascontiguousarray(x) for x in (A, B, Q, R, alpha)), P, K, rel)
+    c = np.ascontiguousarray
+    solver_kernel(n, m)(c(A), c(B), c(Q), c(R), c(alpha), P, K, rel)
     return P, K, rel
 
 
 def dlqr_batch(
-    A, B, Q, R, state_names: list[str] | None = None, threads: int | None = None, shift=0.0
+    A: ArrayLike,
+    B: ArrayLike,
+    Q: ArrayLike,
+    R: ArrayLike,
+    state_names: list[str] | None = None,
+    threads: int | None = None,
+    shift: ArrayLike = 0.0,
 ) -> BatchSolution:
     """Solve N discrete LQR problems at once. Inputs are stacks [N, ...] of checked matrices.
 
@@ -129,7 +142,9 @@ def dlqr_batch(
     return BatchSolution(K=K, P=P, errors=errors)
 
 
-def _why(A, B, Q, R, state_names, rel) -> str:
+def _why(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, state_names: list[str] | None, rel: float
+) -> str:
     """The reason an item has no answer: a problem not finite in double precision (extreme
     parameters overflow the plant), the PBH diagnosis, or a solver that did not converge."""
     for name, x in (("A", A), ("B", B), ("Q", Q), ("R", R)):
@@ -149,14 +164,17 @@ def _why(A, B, Q, R, state_names, rel) -> str:
     )
 
 
-def _rescue(A, B, Q, R, P0, newton_steps: int = 8):
+def _rescue(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, P0: np.ndarray, newton_steps: int = 8
+) -> tuple[np.ndarray, np.ndarray, float] | None:
     """(P, K, rel) for one problem the doubling could not solve to tolerance, or None.
 
     Candidates: the doubling's own P and scipy's ``solve_discrete_are`` (QZ, balanced);
     each stabilising one is polished by Newton-Kleinman (Hewer) steps, whose Stein
     equations scipy solves, and accepted only if it passes the same checks. Like the
     kernel, it goes on stepping while the residual is large on some state's own scale (with
-    weights ~20 decades apart, stopping at the first pass left gains 4e-5 off)."""
+    weights ~20 decades apart, stopping at the first pass left gains off the 40-digit
+    reference that the residual let through)."""
     from scipy.linalg import solve_discrete_are, solve_discrete_lyapunov
 
     with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -186,7 +204,7 @@ def _rescue(A, B, Q, R, P0, newton_steps: int = 8):
     return best
 
 
-def _stabilises(Ac) -> bool:
+def _stabilises(Ac: np.ndarray) -> bool:
     """All eigenvalues of the closed loop Ac inside the unit disc (False if not finite)."""
     if not np.all(np.isfinite(Ac)):
         return False
@@ -196,15 +214,18 @@ def _stabilises(Ac) -> bool:
         return False
 
 
-def dlqr(A, B, Q, R, state_names: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def dlqr(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, state_names: list[str] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """One discrete LQR design: (K, P) with u = -K x; raises ``DesignError`` if unsolvable."""
-    sol = dlqr_batch(*(np.asarray(x, float)[None] for x in (A, B, Q, R)), state_names)
+    a, b, q, r = (np.asarray(x, float)[None] for x in (A, B, Q, R))
+    sol = dlqr_batch(a, b, q, r, state_names)
     if sol.errors[0]:
         raise DesignError(sol.errors[0])
     return sol.K[0], sol.P[0]
 
 
-def diagnose(A, B, Q, state_names: list[str] | None = None) -> str | None:
+def diagnose(A: np.ndarray, B: np.ndarray, Q: np.ndarray, state_names: list[str] | None = None) -> str | None:
     """Why LQR has no stabilising solution, by the PBH test on each mode with |z| >= 1.
 
     Returns None if the problem is stabilisable and detectable (then failure was numerical).

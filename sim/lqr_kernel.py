@@ -4,13 +4,14 @@ One call solves N problems in a loop compiled by numba, each item by the three s
 ``sim.lqr``'s docstring (shift, doubling, Newton steps), then its gain and relative
 residual. Why compiled: the same algorithm as batched numpy calls is held back by per-call
 cost (~150 short calls per doubling step, most of them a 4x4 cofactor inverse); compiled,
-a design costs ~0.4 as much and stops as soon as it has converged.
+it pays none of that and stops each design as soon as it has converged (README, "The
+gain designer").
 
 Each item is padded to a square size n: zero columns of B and an identity block of R for
 inputs, zero rows and columns of A, B and Q for states (stable modes at z = 0 that cost
 nothing). So every product is n x n, each helper compiles once, and the padded rows of K
 come out exactly zero. n is a compile-time constant of each kernel (``kernel(n)``), so LLVM
-unrolls the small loops: ~2x faster than sizes read at run time. numba caches the kernels
+unrolls the small loops, which sizes read at run time would not. numba caches the kernels
 on disk; the first use of a size after an install compiles it.
 
 Inverses are Gauss-Jordan with partial pivoting. The loops release the GIL, so
@@ -21,24 +22,36 @@ from __future__ import annotations
 
 import threading
 import warnings
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 from numba import njit, types
 
 MAX_ITER = 64  # 2^64 Riccati steps: far beyond any stable pole we can represent
 DOUBLING_TOL = 1e-6  # |A_k|_F^2 at which the doubling stops (the Newton step squares it)
-# |F|_F^2 at which the Stein sum stops. ΔP is ~1e-6 of P, so it needs few digits: 1e-4
-# instead of 1e-8 moved no gain by more than 1e-12 on 10,000 random designs.
+# |F|_F^2 at which the Stein sum stops. ΔP is ~1e-6 of P (DOUBLING_TOL), so it needs few
+# digits; the tests hold every gain to 1e-8 of the 40-digit reference.
 SMITH_TOL = 1e-4
 NEWTON_STEPS = 4  # at most; one is enough unless the weights span ~20 decades
-# Scaled residual (see _scaled_small) below which no further Newton step is taken. The
-# 10,000 benchmark designs are at <= 1e-14 after one step; designs whose gains were off the
-# 40-digit reference by 1e-6 to 1e-3 were at 1e-8 to 4e-6.
+# Scaled residual (see _scaled_small) below which no further Newton step is taken: above
+# what one step leaves on the paper's family of designs, below what it leaves where the
+# gains are still off the 40-digit reference (README, "Extreme weights").
 NEWTON_TOL = 1e-12
 
+Array = np.ndarray
+# solve(A, B, Q, R, alpha, P, K, rel) of ``kernel``: inputs, then the outputs it fills.
+Kernel = Callable[[Array, Array, Array, Array, Array, Array, Array, Array], None]
+_F = TypeVar("_F", bound=Callable[..., Any])
 
-@njit
-def _mul(X, Y, Z, r):
+
+def _jit(**options: Any) -> Callable[[_F], _F]:
+    """numba's ``njit(**options)``, typed: the compiled function is called as the Python one."""
+    return njit(**options)  # type: ignore[no-any-return]  # numba ships no type information
+
+
+@_jit()
+def _mul(X: Array, Y: Array, Z: Array, r: int) -> None:
     """Z = X Y (r x r)."""
     for i in range(r):
         for j in range(r):
@@ -48,8 +61,8 @@ def _mul(X, Y, Z, r):
             Z[i, j] = s
 
 
-@njit
-def _mul_tn(X, Y, Z, r):
+@_jit()
+def _mul_tn(X: Array, Y: Array, Z: Array, r: int) -> None:
     """Z = X' Y (r x r)."""
     for i in range(r):
         for j in range(r):
@@ -59,8 +72,8 @@ def _mul_tn(X, Y, Z, r):
             Z[i, j] = s
 
 
-@njit
-def _mul_nt(X, Y, Z, r):
+@_jit()
+def _mul_nt(X: Array, Y: Array, Z: Array, r: int) -> None:
     """Z = X Y' (r x r)."""
     for i in range(r):
         for j in range(r):
@@ -70,8 +83,8 @@ def _mul_nt(X, Y, Z, r):
             Z[i, j] = s
 
 
-@njit
-def _inv(X, Z, W, r) -> bool:
+@_jit()
+def _inv(X: Array, Z: Array, W: Array, r: int) -> bool:
     """Z = X^-1 (r x r) by Gauss-Jordan with partial pivoting, W scratch (may be X itself);
     False if singular."""
     for i in range(r):
@@ -106,8 +119,8 @@ def _inv(X, Z, W, r) -> bool:
     return True
 
 
-@njit
-def _sym(X, r):
+@_jit()
+def _sym(X: Array, r: int) -> None:
     for i in range(r):
         for j in range(i + 1, r):
             v = 0.5 * (X[i, j] + X[j, i])
@@ -115,8 +128,8 @@ def _sym(X, r):
             X[j, i] = v
 
 
-@njit(inline="always")
-def _gain(A, B, R, P, K, M, W1, W2, r) -> bool:
+@_jit(inline="always")
+def _gain(A: Array, B: Array, R: Array, P: Array, K: Array, M: Array, W1: Array, W2: Array, r: int) -> bool:
     """K = (R + B'PB)^-1 B'PA and M = B'PA; W1, W2 scratch. False if R + B'PB is singular."""
     _mul_tn(B, P, W1, r)
     _mul(W1, A, M, r)
@@ -130,8 +143,10 @@ def _gain(A, B, R, P, K, M, W1, W2, r) -> bool:
     return True
 
 
-@njit(inline="always")
-def _stein(Ac, res, a, X, F, W1, W2, Y, W3, r) -> bool:
+@_jit(inline="always")
+def _stein(
+    Ac: Array, res: Array, a: float, X: Array, F: Array, W1: Array, W2: Array, Y: Array, W3: Array, r: int
+) -> bool:
     """X solving X - Ac'X Ac = res, by Smith's doubling shifted like the pencil:
     U = I - a Ac, F = (Ac - a) U^-1, X = (1 - a²) U^-T res U^-1, then X += F'XF, F <- F²
     (the shift leaves the solution unchanged). False if it broke down."""
@@ -167,8 +182,8 @@ def _stein(Ac, res, a, X, F, W1, W2, Y, W3, r) -> bool:
     return False
 
 
-@njit
-def _scaled_small(E, P, r, tol) -> bool:
+@_jit()
+def _scaled_small(E: Array, P: Array, r: int, tol: float) -> bool:
     """|E_ij| <= tol sqrt(P_ii P_jj) over the first r states: E small on the scale of each
     state, however differently the weights scale them (P is positive definite). Squared,
     so it costs no square root or division."""
@@ -183,11 +198,11 @@ _RO3, _RO1 = (types.Array(types.float64, d, "C", readonly=True) for d in (3, 1))
 _SIGNATURE = types.void(
     _RO3, _RO3, _RO3, _RO3, _RO1, types.float64[:, :, ::1], types.float64[:, :, ::1], types.float64[::1]
 )
-_kernels: dict[int, object] = {}
+_kernels: dict[int, Kernel] = {}
 _locks: dict[int, threading.Lock] = {}
 
 
-def kernel(n: int):
+def kernel(n: int) -> Kernel:
     """``solve(A, B, Q, R, alpha, P, K, rel)`` for stacks of s-state, m-input problems, n = max(s, m).
 
     Inputs A [N, s, s], B [N, s, m], Q [N, s, s], R [N, m, m], alpha [N], all C-contiguous
@@ -204,8 +219,17 @@ def kernel(n: int):
     return _kernels[n]
 
 
-def _compile(n: int):
-    def solve(A_in, B_in, Q_in, R_in, alpha, P_out, K_out, rel_out):
+def _compile(n: int) -> Kernel:
+    def solve(
+        A_in: Array,
+        B_in: Array,
+        Q_in: Array,
+        R_in: Array,
+        alpha: Array,
+        P_out: Array,
+        K_out: Array,
+        rel_out: Array,
+    ) -> None:
         ns, m = B_in.shape[1], B_in.shape[2]
         eye = np.eye(n)
         A, B, Q, R = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
@@ -350,8 +374,9 @@ def _compile(n: int):
                 K_out[it] = K[:m, :ns]
                 P_out[it] = P[:ns, :ns]
 
+    compiled: Kernel
     try:
-        return njit(_SIGNATURE, nogil=True, cache=True)(solve)
+        compiled = njit(_SIGNATURE, nogil=True, cache=True)(solve)
     except RuntimeError as e:  # nowhere writable to cache (read-only install and home)
         if "cannot cache" not in str(e):
             raise
@@ -361,4 +386,5 @@ def _compile(n: int):
             RuntimeWarning,
             stacklevel=2,
         )
-        return njit(_SIGNATURE, nogil=True)(solve)
+        compiled = njit(_SIGNATURE, nogil=True)(solve)
+    return compiled

@@ -10,8 +10,10 @@ forward lean resisted by τ < 0 puts the CoP in front of the ankle, as in a pers
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, TypedDict
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from footlab.sim.params import FALL_ANGLE
 
@@ -25,18 +27,26 @@ def cop_from_torque(tau: np.ndarray, load: np.ndarray | float) -> np.ndarray:
     return -np.asarray(tau) / load
 
 
-def joint_cop(cop, load) -> np.ndarray:
+def joint_cop(cop: ArrayLike, load: ArrayLike) -> np.ndarray:
     """Load-weighted mean of the feet's CoPs (the ZMP of the feet together), m.
 
     ``cop`` and ``load`` (N) are [..., feet]. A foot without load (in the air, its CoP NaN)
     counts for nothing; NaN where no foot carries load.
     """
-    cop = np.asarray(cop, float)
-    load = np.broadcast_to(np.asarray(load, float), cop.shape)
-    moment = np.einsum("...i,...i->...", np.where(load != 0, cop, 0.0), load)
-    total = np.einsum("...i->...", load)
+    c = np.asarray(cop, float)
+    w = np.broadcast_to(np.asarray(load, float), c.shape)
+    moment = np.einsum("...i,...i->...", np.where(w != 0, c, 0.0), w)
+    total = np.einsum("...i->...", w)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(total > 0, moment / total, np.nan)
+
+
+class Event(TypedDict):
+    """Something that happened in a run: a foot rocking or lifting, a fall, a reset."""
+
+    t: float  # s
+    kind: str  # heel_lift | toe_lift | airborne | fall | reset
+    foot: str | None  # left | right (or 1..N), None for the whole body
 
 
 @dataclass(frozen=True)
@@ -52,12 +62,12 @@ class Run:
     load: np.ndarray  # vertical load per foot, N
     integrators: np.ndarray  # a_i, N m s
     foot_length: float  # m; ankle at mid-foot
-    events: list[dict] = field(default_factory=list)  # {"t", "kind", "foot"}
-    extra_series: dict = field(default_factory=dict)  # engine-specific, e.g. contact states
+    events: list[Event] = field(default_factory=list)
+    extra_series: dict[str, list[str]] = field(default_factory=dict)  # per sample (MuJoCo: contact states)
 
     @property
     def feet(self) -> int:
-        return self.tau.shape[1]
+        return int(self.tau.shape[1])
 
     def signals(self) -> dict[str, np.ndarray]:
         """Named 1-D series: θ, θ̇, τ and CoP per foot, joint CoP."""
@@ -91,11 +101,11 @@ def settling_time(t: np.ndarray, y: np.ndarray, floor: float) -> float | None:
     return ts if ts <= t[0] + 0.8 * (t[-1] - t[0]) else None
 
 
-def edge_events(run: Run) -> list[dict]:
+def edge_events(run: Run) -> list[Event]:
     """Where a flat foot would start to rock: its CoP reaching the toe (heel lifts) or the
     heel (toe lifts). The linear model keeps feet flat, so these are predictions."""
     half = run.foot_length / 2
-    events = []
+    events: list[Event] = []
     for i, name in enumerate(foot_names(run.feet)):
         c = run.cop[:, i]
         for kind, hit in (("heel_lift", c >= half), ("toe_lift", c <= -half)):
@@ -105,7 +115,7 @@ def edge_events(run: Run) -> list[dict]:
     return sorted(events, key=lambda e: e["t"])
 
 
-def summarise(run: Run) -> dict:
+def summarise(run: Run) -> dict[str, Any]:
     """Final values, peaks (max |y|), settling times and events of a run.
 
     A foot in the air has no CoP (NaN); that is not divergence, so ``finite`` ignores it.
@@ -134,15 +144,15 @@ def summarise(run: Run) -> dict:
     }
 
 
-def series(run: Run, max_points: int = 2000) -> dict[str, list[float]]:
+def series(run: Run, max_points: int = 2000) -> dict[str, list[Any]]:
     """The run's signals decimated by a fixed stride to at most ``max_points`` samples
     (first and last kept), as lists."""
     T = run.t.shape[0]
     stride = max(1, -(-(T - 1) // max(1, max_points - 1)))
     idx = np.unique(np.r_[np.arange(0, T, stride), T - 1])
-    out = {"t": run.t[idx].tolist()}
+    out: dict[str, list[Any]] = {"t": run.t[idx].tolist()}
     for name, y in run.signals().items():
         out[name] = y[idx].tolist()
-    for name, y in run.extra_series.items():
-        out[name] = [y[i] for i in idx] if isinstance(y, list) else np.asarray(y)[idx].tolist()
+    for name, labels in run.extra_series.items():
+        out[name] = [labels[i] for i in idx]
     return out

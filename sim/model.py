@@ -16,25 +16,30 @@ digits. ts / l as printed, ts / (m l) or ts alone give P = 13.7, 306.6 or 9.04 i
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from footlab.sim.params import BalanceParams
 
 
-def pendulum_rows(ml, inertia, g, ts):
+def pendulum_rows(
+    ml: ArrayLike, inertia: ArrayLike, g: ArrayLike, ts: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Rows 1-2 of A and the input row 2 of B, vectorised over parameter arrays.
 
     Returns (A2 [..., 2, 2], b [...]) with b = ts / I.
     """
-    ml, inertia, g, ts = np.broadcast_arrays(*(np.asarray(v, float) for v in (ml, inertia, g, ts)))
-    a2 = np.zeros(ml.shape + (2, 2))
+    m, i, gr, t = np.broadcast_arrays(*(np.asarray(v, float) for v in (ml, inertia, g, ts)))
+    a2 = np.zeros(m.shape + (2, 2))
     a2[..., 0, 0] = 1.0
-    a2[..., 0, 1] = ts
-    a2[..., 1, 0] = ml * g / inertia * ts
+    a2[..., 0, 1] = t
+    a2[..., 1, 0] = m * gr / i * t
     a2[..., 1, 1] = 1.0
-    return a2, ts / inertia
+    return a2, t / i
 
 
-def integrator_plant(ml, inertia, g, ts, mix: np.ndarray):
+def integrator_plant(
+    ml: ArrayLike, inertia: ArrayLike, g: ArrayLike, ts: ArrayLike, mix: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Pendulum + k integrators of mixes of the m actuator torques.
 
     ``mix`` (k x m) says what each integrator accumulates: identity for one integrator
@@ -42,17 +47,17 @@ def integrator_plant(ml, inertia, g, ts, mix: np.ndarray):
     torques act on the body with the same lever (they share the ankle axis).
     Returns A [..., 2+k, 2+k], B [..., 2+k, m].
     """
-    mix = np.atleast_2d(np.asarray(mix, float))
-    k, m = mix.shape
+    mixes = np.atleast_2d(np.asarray(mix, float))
+    k, m = mixes.shape
     a2, b = pendulum_rows(ml, inertia, g, ts)
-    ts = np.broadcast_to(np.asarray(ts, float), b.shape)
+    step = np.broadcast_to(np.asarray(ts, float), b.shape)
     n = 2 + k
     A = np.zeros(b.shape + (n, n))
     A[..., :2, :2] = a2
     A[..., 2:, 2:] = np.eye(k)
     B = np.zeros(b.shape + (n, m))
     B[..., 1, :] = b[..., None]
-    B[..., 2:, :] = ts[..., None, None] * mix
+    B[..., 2:, :] = step[..., None, None] * mixes
     return A, B
 
 

@@ -21,6 +21,7 @@ import re
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 log = logging.getLogger("footlab.mujoco")
 
@@ -28,6 +29,15 @@ INTERVAL = 60.0  # s between two records of the same kind of warning
 MAX_KINDS = 100  # kinds of warning told apart; any further kind shares one entry
 MAX_CHARS = 500  # of one warning's text in the log
 _NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+@dataclass
+class _Kind:
+    """One kind of warning: when it was last logged, how often since, its latest text."""
+
+    logged: float  # clock time of its last record
+    repeats: int  # warnings of this kind since that record
+    text: str  # the latest of them
 
 
 class RateLimitedLog:
@@ -41,7 +51,7 @@ class RateLimitedLog:
     ) -> None:
         self.logger, self.interval, self.clock = logger, interval, clock
         self._lock = threading.Lock()
-        self._kinds: dict[str, list] = {}  # kind -> [time of its last record, repeats since, last text]
+        self._kinds: dict[str, _Kind] = {}
 
     def __call__(self, message: str) -> None:
         try:  # called from inside MuJoCo: nothing may escape
@@ -56,15 +66,15 @@ class RateLimitedLog:
             if kind not in self._kinds and len(self._kinds) >= MAX_KINDS:
                 kind = "(other)"
             entry = self._kinds.get(kind)
+            repeats, since = 0, 0.0
             if entry is None:
-                self._kinds[kind] = [now, 0, text]
-                repeats = None
-            elif now - entry[0] >= self.interval:
-                repeats, since = entry[1], now - entry[0]
-                entry[:] = [now, 0, text]
+                self._kinds[kind] = _Kind(now, 0, text)
+            elif now - entry.logged >= self.interval:
+                repeats, since = entry.repeats, now - entry.logged
+                entry.logged, entry.repeats, entry.text = now, 0, text
             else:
-                entry[1] += 1
-                entry[2] = text
+                entry.repeats += 1
+                entry.text = text
                 return
         if repeats:
             self.logger.warning("MuJoCo: %s (and %d like it in the %.0f s before)", text, repeats, since)
@@ -79,9 +89,9 @@ class RateLimitedLog:
     def flush(self) -> None:
         """Log what has been counted but not yet told."""
         with self._lock:
-            pending = [(e[2], e[1]) for e in self._kinds.values() if e[1]]
+            pending = [(e.text, e.repeats) for e in self._kinds.values() if e.repeats]
             for e in self._kinds.values():
-                e[1] = 0
+                e.repeats = 0
         for text, repeats in pending:
             self.logger.warning("MuJoCo: %s (repeated %d more times)", text, repeats)
 

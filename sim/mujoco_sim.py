@@ -35,6 +35,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from footlab.sim.biped import FEET, SUPPORT_DEPTH, SUPPORT_PARK, BipedParams, build
 from footlab.sim.checks import (
@@ -48,7 +49,7 @@ from footlab.sim.checks import (
 from footlab.sim.contact import AIR, CONTACT_STATES, HEEL, TOE, contact_code
 from footlab.sim.disturbances import DEFAULT_OFFSETS, Noise, Push, Scenario, check_pushes, push_forces
 from footlab.sim.disturbances import SCENARIOS as SCENARIOS  # re-exported: server/gui.py reads it here
-from footlab.sim.metrics import Run, joint_cop
+from footlab.sim.metrics import Event, Run, joint_cop
 from footlab.sim.params import BalanceParams
 
 _ENTER_EVENT = {HEEL: "toe_lift", TOE: "heel_lift", AIR: "airborne"}  # on the heel only: the toe lifted
@@ -86,7 +87,7 @@ class Sensors:
     fallen: bool
 
 
-def _gain(K) -> np.ndarray:
+def _gain(K: ArrayLike) -> np.ndarray:
     """The 2 x 4 gain on [θ, θ̇, a_left, a_right]; a case name is designed by the caller."""
     if isinstance(K, str):
         raise FootlabError(
@@ -113,8 +114,8 @@ class BipedSim:
     def __init__(
         self,
         params: BipedParams | None = None,
-        controller=None,
-        offsets=DEFAULT_OFFSETS,
+        controller: ArrayLike | None = None,
+        offsets: ArrayLike = DEFAULT_OFFSETS,
         scenario: Scenario | None = None,
         noise: Noise | None = None,
         seed: int = 0,
@@ -166,15 +167,15 @@ class BipedSim:
 
         self._home_qpos, self._home_ctrl = self._settle()
         self._com_home = None
-        self.events: list[dict] = []  # {"t": s, "kind": ..., "foot": "left" | "right" | None}
+        self.events: list[Event] = []
         self.fall_reason: str | None = None  # of the last fall: tilt | body too low | non-finite state
         self.scenario: Scenario | None = None
-        self._ramp: tuple | None = None
+        self._ramp: tuple[int, int, int, float] | None = None  # mocap body, first step, steps, m
         self._push_until = -1
         self._scheduled_force = 0.0  # N, the last force of a run's push schedule applied
         self._steps = 0
         self._buf = np.zeros((CHUNK, self._ns + 3))
-        self._last = None
+        self._last: np.ndarray | None = None  # the last step's record row
         self._state_run = [[0, 0] for _ in FEET]  # per foot: candidate state, steps held
         self._stable = [0, 0]
         self.set_controller(controller, case)
@@ -200,7 +201,7 @@ class BipedSim:
         ctrl = np.array([d.qfrc_inverse[i] for i in self._ankle_dof])
         return d.qpos.copy(), ctrl
 
-    def _reset_state(self, x0=None) -> None:
+    def _reset_state(self, x0: ArrayLike | None = None) -> None:
         mj, m, d = self._mj, self.model, self.data
         t = self._steps * self.ts
         mocap = d.mocap_pos.copy()  # the scenario's supports stay where they are
@@ -208,7 +209,7 @@ class BipedSim:
         d.mocap_pos[:] = mocap
         d.qpos[:] = self._home_qpos
         if x0 is not None:
-            th, thd = float(x0[0]), float(x0[1])
+            th, thd = (float(v) for v in np.asarray(x0, float)[:2])
             # Tilt the body about the ankle axis, feet kept flat (ankle hinge about -y).
             d.qpos[3:7] = (math.cos(th / 2), 0.0, math.sin(th / 2), 0.0)
             # The body frame origin is the ankle axis, so this keeps the ankles in place;
@@ -226,7 +227,7 @@ class BipedSim:
         self._stable = [0, 0]
 
     # -- live controls --------------------------------------------------------------------
-    def set_controller(self, controller, case: str = "custom") -> None:
+    def set_controller(self, controller: ArrayLike | None, case: str = "custom") -> None:
         """New gains: a 2 x 4 K (e.g. a ``Design``'s ``K``), named ``case``; the integrators
         carry over."""
         if controller is None:
@@ -235,7 +236,7 @@ class BipedSim:
         self.case = str(case)
         self._k = [float(v) for v in K.ravel()]
 
-    def set_offsets(self, offsets) -> None:
+    def set_offsets(self, offsets: ArrayLike) -> None:
         d = check_vector("offsets", offsets, 2, context="(left, right offset torque, N m)")
         self.offsets = (float(d[0]), float(d[1]))
 
@@ -303,7 +304,7 @@ class BipedSim:
             n = max(1, int(round(scenario.ramp / self.ts)))
             self._ramp = (self._mocap[scenario.foot], self._steps, n, scenario.height)
 
-    def reset(self, x0=None) -> None:
+    def reset(self, x0: ArrayLike | None = None) -> None:
         """Back to quiet stance (optionally tilted: x0 = [θ0, θ̇0]), integrators zero. The
         clock, gains, offsets and scenario carry on; a ``reset`` event is logged."""
         if x0 is not None:
@@ -430,6 +431,8 @@ class BipedSim:
 
     def _ramp_support(self, s: int) -> bool:
         """Move a rising support to its height at step s; False once it is there."""
+        if self._ramp is None:
+            return False
         k, start, n, height = self._ramp
         frac = min(1.0, (s - start) / n)
         self.data.mocap_pos[k, 2] = height * frac - SUPPORT_DEPTH / 2
@@ -449,26 +452,23 @@ class BipedSim:
             "tau": rec[:, self._i_tau],  # applied (actuator force = paper sign, gear 1)
             "fallen": rec[:, ns + 2] > 0.5,
         }
-        found, grf, cop, copw, load = [], [], [], [], []
+        founds, grfs, cops, copws, loads = [], [], [], [], []
         for c, a in zip(self._i_contact, self._i_ankle, strict=True):
             n = rec[:, c]
             f = -rec[:, c + 1 : c + 4]  # the sensor gives the foot's force on the floor
             p = rec[:, c + 7 : c + 10]
-            fz = np.where(n > 0, f[:, 2], 0.0)
-            found.append(n)
-            grf.append(f)
-            load.append(fz)
-            copw.append(p)
-            cop.append(np.where(n > 0, p[:, 0] - rec[:, a], np.nan))
-        found = np.stack(found, 1)
-        cop = np.stack(cop, 1)
-        load = np.stack(load, 1)
+            founds.append(n)
+            grfs.append(f)
+            loads.append(np.where(n > 0, f[:, 2], 0.0))
+            copws.append(p)
+            cops.append(np.where(n > 0, p[:, 0] - rec[:, a], np.nan))
+        found, cop, load = np.stack(founds, 1), np.stack(cops, 1), np.stack(loads, 1)
         out.update(
             found=found,
-            grf=np.stack(grf, 1),
+            grf=np.stack(grfs, 1),
             load=load,
             cop=cop,
-            cop_world=np.stack(copw, 1),
+            cop_world=np.stack(copws, 1),
             state=contact_code(found, cop, self.params.foot_length),
             cop_joint=joint_cop(cop, load),
         )
@@ -476,8 +476,8 @@ class BipedSim:
 
     def _contact_states(self, rec: np.ndarray) -> np.ndarray:
         """``decode(rec)["state"]`` alone, [T, 2] codes of CONTACT_STATES: the same rule,
-        computed from the contact counts and CoP x only (each step calls this; a full
-        decode is about a fifth of a live session's tick)."""
+        computed from the contact counts and CoP x only (the events of every chunk of steps
+        need it, and none of the rest of a decode)."""
         found = rec[:, self._c_found]
         cop = rec[:, self._c_copx] - rec[:, self._c_ankle]  # where found == 0 the state is air anyway
         return contact_code(found, cop, self.params.foot_length)
@@ -579,7 +579,7 @@ class BipedSim:
             t=self.t,
             theta=float(np.arctan2(r[self._i_zx], r[self._i_zz])),
             theta_dot=r[self._i_wy],
-            tau=tau,  # type: ignore[arg-type]
+            tau=tau,  # type: ignore[arg-type]  # a tuple of the two motors' forces
             integrators=(self._a[0], self._a[1]),
             feet=feet,
             cop_joint=joint,
@@ -589,10 +589,10 @@ class BipedSim:
 
 
 def run(
-    controller,
+    controller: ArrayLike,
     params: BipedParams | BalanceParams | None = None,
-    offsets=None,
-    x0=None,
+    offsets: ArrayLike | None = None,
+    x0: ArrayLike | None = None,
     duration: float = 10.0,
     pushes: Sequence[Push] = (),
     scenarios: Sequence[Scenario] = (),

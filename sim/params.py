@@ -50,7 +50,7 @@ class BalanceParams:
         """Vertical load on each foot in quiet stance, N."""
         return self.body_mass * self.g / feet
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, float]:
         return {
             "ml": self.ml,
             "inertia": self.inertia,

@@ -43,6 +43,33 @@ def test_docker_image_installs_and_serves_like_the_readme():
     assert "HEALTHCHECK" in docker and "/healthz" in docker
 
 
+def test_the_dockerfile_copies_everything_the_install_needs(tmp_path):
+    # No Docker engine here: the build context is laid out as the Dockerfile's COPY lines lay
+    # it (files into a folder, folders as named), and its `pip install .` is run as a wheel.
+    import shutil
+    import subprocess
+    import sys
+
+    docker = (ROOT / "Dockerfile").read_text()
+    for line in re.findall(r"^COPY (.+)$", docker, re.M):
+        *sources, dest = shlex.split(line)
+        for src in sources:
+            target = tmp_path / dest / src if dest.endswith("/") else tmp_path / dest
+            if (ROOT / src).is_dir():
+                shutil.copytree(ROOT / src, target, ignore=shutil.ignore_patterns("__pycache__"))
+            else:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy(ROOT / src, target)
+    wheel = [sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(tmp_path / "dist")]
+    r = subprocess.run(
+        [*wheel, str(tmp_path)],
+        capture_output=True,
+        text=True,
+    )
+    missing = re.findall(r"package directory '(.+?)' does not exist", r.stdout + r.stderr)
+    assert r.returncode == 0, f"pip install . fails in the image (missing {missing}): {r.stderr[-500:]}"
+
+
 def test_every_module_the_code_imports_is_a_runtime_dependency():
     # `pip install .` (the README's first command) must bring everything sim/ and server/
     # import; the test extras must not hide a missing runtime dependency.
@@ -95,8 +122,8 @@ def test_the_wheel_installs_one_top_level_package_footlab(tmp_path):
     zipfile.ZipFile(wheel).extractall(target)
     code = (
         "import importlib.util as u, footlab, footlab.server.app; "
-        "assert footlab.__file__.startswith(%r), footlab.__file__; "
-        "assert [m for m in ('sim', 'server', 'static') if u.find_spec(m)] == []" % str(target)
+        f"assert footlab.__file__.startswith({str(target)!r}), footlab.__file__; "
+        "assert [m for m in ('sim', 'server', 'static') if u.find_spec(m)] == []"
     )
     subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env={"PYTHONPATH": str(target)}, check=True)
 

@@ -192,9 +192,9 @@ def test_ill_conditioned_weights_give_a_checked_answer_or_a_reason():
             f"item {i}: Riccati residual {np.abs(residual).max() / scale:.2g} of |P|"
         )
     # README ("Extreme weights"): 295 solved and 5 refused with numba 0.68 and numpy 2.4.
-    # The refused ones have weights 18-21 decades apart, where the compiled kernel's rounding
-    # (another CPU's FMA, another LLVM) may tip one or two either way; a solver that refuses
-    # more than that has regressed.
+    # The refused ones are at the edge of what double precision resolves (weights about 18 to
+    # 21 decades apart), where the compiled kernel's rounding (another CPU's FMA, another
+    # LLVM) may tip one or two either way; a solver that refuses more than that has regressed.
     assert N - len(refused) >= 293, f"{N - len(refused)}/{N} designs solved; refused {refused}"
 
 
