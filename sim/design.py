@@ -40,7 +40,7 @@ from footlab.sim.checks import (
 )
 from footlab.sim.lqr import dlqr_batch, solver_kernel
 from footlab.sim.model import common_states, integrator_plant, plant
-from footlab.sim.params import BalanceParams
+from footlab.sim.params import TS_MAX, BalanceParams
 from footlab.sim.structure import Structure, analyse, analyse_columns
 
 K_ROBOT = np.array([[468.0, 1.0, 0.001, -0.998], [468.0, 1.0, -0.998, 0.001]])  # Eq. 10
@@ -356,16 +356,15 @@ def design_batch(requests: list[dict[str, Any]]) -> list[Design | FootlabError]:
     ``design`` would raise for it alone); one bad request does not fail the others.
     """
     failed, groups = design_groups(requests)
-    out: list[Design | FootlabError | None] = list(failed)
+    out: dict[int, Design | FootlabError] = {i: e for i, e in enumerate(failed) if e is not None}
     for g in groups:
         for j, i in enumerate(g.rows):
             out[i] = g.design(j)
-    return out  # type: ignore[return-value]
+    return [out[i] for i in range(len(requests))]  # each request failed or is a group's row
 
 
 # --- many designs of one case, as columns ------------------------------------------------
 
-TS_MAX = 0.1  # s, BalanceParams' bound on ts (the tests compare the two messages)
 TABLE_CHUNK = 16_384  # rows solved and analysed at a time: bounds the memory of a large table
 STRUCTURE_FIELDS = (
     "P",

@@ -9,7 +9,7 @@ Eq. 4 as printed puts (1/l)·ts in row 2 of B. That is dimensionally off (a torq
 divided by a length is a force, not an angular acceleration) and does not reproduce
 Eq. 9. The reading that does is the Euler step of I θ̈ = m g l θ + Σ u_i, i.e. row 2 =
 ts / I: with Q = R = I it gives K = [468.48 184.88 0.0013 -0.9982], Eq. 9 to its printed
-digits. ts / l as printed, ts / (m l) or ts alone give P = 13.7, 306.6 or 9.04 instead
+digits. ts / l as printed, ts / (m l) or ts alone give P = 13.7, 306.6 or 9.0 instead
 (tests/test_sim_model.py checks each reading against scipy's Riccati solver).
 """
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from footlab.sim.checks import FootlabError, check_positive
 
 FALL_ANGLE = 0.35  # rad (20°): a body leaning further is falling (and the linear model is void)
+TS_MAX = 0.1  # s, the longest time step the Euler model of Eq. 3 is taken at
 
 
 @dataclass(frozen=True)
@@ -33,8 +34,8 @@ class BalanceParams:
         if self.mass is not None:
             check_positive("mass", self.mass, "kg")
         check_positive("foot_length", self.foot_length, "m")
-        if self.ts > 0.1:
-            raise FootlabError(f"ts must be <= 0.1 s for the Euler model of Eq. 3; got {self.ts}")
+        if self.ts > TS_MAX:
+            raise FootlabError(f"ts must be <= {TS_MAX:g} s for the Euler model of Eq. 3; got {self.ts}")
 
     @property
     def length(self) -> float:

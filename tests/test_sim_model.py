@@ -56,13 +56,14 @@ def test_input_matrix_is_ts_over_inertia_and_integrates_applied_torque():
 
 
 @pytest.mark.parametrize(
-    "row2",
-    [lambda p: p.ts / p.length, lambda p: p.ts / p.ml, lambda p: p.ts],
+    "row2, P_readme",
+    [(lambda p: p.ts / p.length, 13.7), (lambda p: p.ts / p.ml, 306.6), (lambda p: p.ts, 9.0)],
     ids=["printed ts/l, l = I/(ml)", "ts/(ml)", "ts (l = 1 m)"],
 )
-def test_other_readings_of_eq4_do_not_give_eq9(row2):
+def test_other_readings_of_eq4_do_not_give_eq9(row2, P_readme):
     # Eq. 4 as printed has (1/l)·ts; no reading of it but ts/I reproduces P = 468. Each
-    # reading's gain by footlab's solver and by scipy's (QZ), which share no code.
+    # reading's gain by footlab's solver and by scipy's (QZ), which share no code, and the P
+    # the README (and sim/model.py) quote for it.
     p = BalanceParams()
     A, B = plant(p)
     B[1] = row2(p)
@@ -71,6 +72,7 @@ def test_other_readings_of_eq4_do_not_give_eq9(row2):
     K_scipy = np.linalg.solve(np.eye(2) + B.T @ X @ B, B.T @ X @ A)
     np.testing.assert_allclose(K[:, :2], K_scipy[:, :2], rtol=1e-6)
     assert round(K_scipy[0, 0]) != 468, f"P = {K_scipy[0, 0]:.2f} under this reading"
+    assert round(K_scipy[0, 0], 1) == P_readme, f"P = {K_scipy[0, 0]:.2f}; the README says {P_readme}"
 
 
 def test_ts_over_inertia_gives_eq9_by_scipy_too():
