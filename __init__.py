@@ -12,8 +12,8 @@ nothing imports the web server. Names load on first use, so ``import footlab`` i
 -4.5
 
 (This file is the repository's root: ``pyproject.toml`` installs the root as ``footlab``
-and its ``sim/``, ``server/`` and ``static/`` folders as ``footlab.sim``, ``footlab.server``
-and ``footlab.static``.)
+and its ``sim/``, ``server/``, ``static/`` and ``reproduce/`` folders as ``footlab.sim``,
+``footlab.server``, ``footlab.static`` and ``footlab.reproduce``.)
 """
 
 from __future__ import annotations

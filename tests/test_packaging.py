@@ -117,13 +117,13 @@ def test_the_wheel_installs_one_top_level_package_footlab(tmp_path):
     wanted = ("sim/design.py", "server/app.py", "static/index.html", "reproduce/report.py")
     for sub in (f"footlab/{w}" for w in wanted):
         assert sub in names, f"{sub} missing from the wheel"
-    # and it imports as footlab from anywhere, with no top-level sim/server/static
+    # and it imports as footlab from anywhere, with no top-level sim/server/static/reproduce
     target = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(target)
     code = (
         "import importlib.util as u, footlab, footlab.server.app; "
         f"assert footlab.__file__.startswith({str(target)!r}), footlab.__file__; "
-        "assert [m for m in ('sim', 'server', 'static') if u.find_spec(m)] == []"
+        "assert [m for m in ('sim', 'server', 'static', 'reproduce') if u.find_spec(m)] == []"
     )
     subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env={"PYTHONPATH": str(target)}, check=True)
 
