@@ -33,10 +33,10 @@ def joint_cop(cop: ArrayLike, load: ArrayLike) -> np.ndarray:
     ``cop`` and ``load`` (N) are [..., feet]. A foot without load (in the air, its CoP NaN)
     counts for nothing; NaN where no foot carries load.
     """
-    c = np.asarray(cop, float)
-    w = np.broadcast_to(np.asarray(load, float), c.shape)
-    moment = np.einsum("...i,...i->...", np.where(w != 0, c, 0.0), w)
-    total = np.einsum("...i->...", w)
+    cop = np.asarray(cop, float)
+    load = np.broadcast_to(np.asarray(load, float), cop.shape)
+    moment = np.einsum("...i,...i->...", np.where(load != 0, cop, 0.0), load)
+    total = np.einsum("...i->...", load)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(total > 0, moment / total, np.nan)
 
