@@ -12,8 +12,8 @@ nothing imports the web server. Names load on first use, so ``import footlab`` i
 -4.5
 
 (This file is the repository's root: ``pyproject.toml`` installs the root as ``footlab``
-and its ``sim/``, ``server/`` and ``static/`` folders as ``footlab.sim``, ``footlab.server``
-and ``footlab.static``.)
+and its ``sim/``, ``server/``, ``static/`` and ``reproduce/`` folders as ``footlab.sim``,
+``footlab.server``, ``footlab.static`` and ``footlab.reproduce``.)
 """
 
 from __future__ import annotations
@@ -243,9 +243,9 @@ def simulate(
             raise FootlabError(f"{', '.join(sorted(mujoco))} need engine 'mujoco'")
         from footlab.sim.linear_sim import simulate as _linear
 
-        return _linear(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes)
+        return _linear(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes)  # type: ignore[arg-type]  # K: a gain, not a Design
     if engine == "mujoco":
         from footlab.sim.mujoco_sim import run as _mujoco
 
-        return _mujoco(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes, **mujoco)
+        return _mujoco(K, params, offsets=offsets, x0=x0, duration=duration, pushes=pushes, **mujoco)  # type: ignore[arg-type]  # K: a gain, not a Design
     raise FootlabError(f"unknown engine {engine!r}: choose 'linear' or 'mujoco'")
