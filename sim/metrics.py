@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, TypedDict
+from typing import Any, TypedDict, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -28,7 +28,11 @@ def cop_from_torque(tau: np.ndarray, load: np.ndarray | float) -> np.ndarray:
     return -np.asarray(tau) / load
 
 
-def joint_cop(cop: ArrayLike, load: ArrayLike) -> np.ndarray:
+@overload  # a tuple of floats is array-like too: for one, this first signature is the one meant
+def joint_cop(cop: tuple[float, ...], load: tuple[float, ...]) -> float: ...  # type: ignore[overload-overlap]
+@overload
+def joint_cop(cop: ArrayLike, load: ArrayLike) -> np.ndarray: ...
+def joint_cop(cop: Any, load: Any) -> Any:
     """Load-weighted mean of the feet's CoPs (the ZMP of the feet together), m.
 
     ``cop`` and ``load`` (N) are [..., feet] (or, for one instant, tuples of floats: then a

@@ -477,7 +477,7 @@ class BipedSim:
 
     def _c_found_min(self, rec: np.ndarray) -> float:
         """The fewest contact points either sole had over ``rec``'s steps."""
-        return min(rec[:, c].min() for c in self._i_contact)
+        return float(min(rec[:, c].min() for c in self._i_contact))
 
     def _contact_states(self, rec: np.ndarray) -> np.ndarray:
         """``decode(rec)["state"]`` alone, [T, 2] codes of CONTACT_STATES: the same rule,

@@ -67,6 +67,8 @@ def test_a_closed_sessions_actions_are_dropped_and_errors_contained():
         a.forget("gone")
         release.set()
         assert a.idle()
-        assert ran == ["after"], "a forgotten session's action must not run; an error must not stop the thread"
+        assert ran == ["after"], (
+            "a forgotten session's action must not run; an error must not stop the thread"
+        )
     finally:
         a.stop()

@@ -274,7 +274,9 @@ def test_a_watch_link_follows_the_session_read_only(lab_app):
         status = watcher.get_by_text(re.compile(r"case\s+4 coupled"))
         status.first.wait_for(timeout=30_000)
         assert poll(lambda: sessions(base)["sessions"][0]["viewers"] == 1), sessions(base)
-        assert watcher.locator('label:has-text("Controller case")').count() == 0, "a watch page has no controls"
+        assert watcher.locator('label:has-text("Controller case")').count() == 0, (
+            "a watch page has no controls"
+        )
 
         case.click()
         page.get_by_role("option", name="difference", exact=True).click()

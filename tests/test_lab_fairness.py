@@ -58,7 +58,9 @@ def flood(c: LabClient, clicks: int, moves: int) -> float:
         if i < moves:
             value = round(rng.uniform(lo, hi), 1)
             c.ws.send(
-                msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": slider, "updates": {"value": value}})
+                msgspec.msgpack.encode(
+                    {"type": "GuiUpdateMessage", "uuid": slider, "updates": {"value": value}}
+                )
             )
     return time.monotonic() - t
 
@@ -92,12 +94,16 @@ def test_a_flooding_tab_does_not_stall_the_others(lab):
         )
         assert opened < 3.0, f"a new tab waited {opened:.1f} s for its GUI"
         assert len(worst) == 3, worst
-        assert all(v >= bar for v in worst.values()), f"lowest real-time factors over 10 s: {worst} (bar {bar})"
+        assert all(v >= bar for v in worst.values()), (
+            f"lowest real-time factors over 10 s: {worst} (bar {bar})"
+        )
 
         count = sessions(base)["count"]
         flooder.close()
         t = time.monotonic()
-        assert wait_for(lambda: sessions(base)["count"] == count - 1, 5.0), "the flooding tab's place stays taken"
+        assert wait_for(lambda: sessions(base)["count"] == count - 1, 5.0), (
+            "the flooding tab's place stays taken"
+        )
         assert time.monotonic() - t < 5.0
         print(f"the flooding tab's place was free {time.monotonic() - t:.2f} s after it closed")
         newcomer.close()
