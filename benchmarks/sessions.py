@@ -60,6 +60,7 @@ HELLO = msgspec.msgpack.encode(
     }
 )
 STAGES = ("physics", "frame", "draw", "plots", "send", "viser")
+RESET_EVERY = 8.0  # s: case independent lifts its toes at ~3.4 s and falls at ~6.5 s
 
 
 def get(url: str) -> dict:
@@ -84,13 +85,17 @@ def decode(frame: bytes) -> list[dict]:
 
 class Client:
     """One headless browser tab: counts what it receives; ``case`` set as a browser would;
-    ``push``: clicks *Push forward* that often (s), so the biped keeps moving."""
+    ``every``: buttons it clicks periodically (label -> s), e.g. *Push forward* so the biped
+    keeps moving, or *Reset* so case independent keeps rocking and falling (the lab stops a
+    session at a fall that would repeat, until its student resets it)."""
 
-    def __init__(self, url: str, proto: str, case: str | None = None, push: float | None = None):
-        self.url, self.proto, self.case, self.push = url, proto, case, push
+    def __init__(self, url: str, proto: str, case: str | None = None, every: dict[str, float] | None = None):
+        if every is None:
+            every = {"Reset": RESET_EVERY} if case == "independent" else {}
+        self.url, self.proto, self.case, self.every = url, proto, case, every
         self.messages = self.bytes = 0
         self.case_set = case is None
-        self._push_button: str | None = None
+        self._buttons: dict[str, str] = {}  # label -> uuid
 
     async def run(self, stop: asyncio.Event) -> None:
         async with websockets.connect(
@@ -98,28 +103,31 @@ class Client:
         ) as ws:
             await ws.send(HELLO)
             reader = asyncio.create_task(self._read(ws))
-            while self.push and not stop.is_set():
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stop.wait(), self.push)
-                if self._push_button and not stop.is_set():
-                    click = {
-                        "type": "GuiUpdateMessage",
-                        "uuid": self._push_button,
-                        "updates": {"value": True},
-                    }
-                    await ws.send(msgspec.msgpack.encode(click))
+            clickers = [
+                asyncio.create_task(self._click(ws, label, dt, stop)) for label, dt in self.every.items()
+            ]
             await stop.wait()
-            reader.cancel()
+            for task in (reader, *clickers):
+                task.cancel()
+
+    async def _click(self, ws, label: str, period: float, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), period)
+            uuid = self._buttons.get(label)
+            if uuid and not stop.is_set():
+                click = {"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": True}}
+                await ws.send(msgspec.msgpack.encode(click))
 
     async def _read(self, ws) -> None:
         async for m in ws:
             self.messages += 1
             self.bytes += len(m)
-            if (not self.case_set or (self.push and not self._push_button)) and isinstance(m, bytes):
+            if (not self.case_set or len(self._buttons) < len(self.every)) and isinstance(m, bytes):
                 for msg in decode(m):
                     label = (msg.get("props") or {}).get("label")
-                    if msg.get("type") == "GuiButtonMessage" and label == "Push forward":
-                        self._push_button = msg["uuid"]
+                    if msg.get("type") == "GuiButtonMessage" and label in self.every:
+                        self._buttons[label] = msg["uuid"]
                     if (
                         not self.case_set
                         and msg.get("type") == "GuiDropdownMessage"
@@ -185,10 +193,12 @@ async def measure(base: str, n: int, seconds: float, proto: str, api_pid: int | 
     rate = [s["scene_rate"] for s in rows if s["scene_rate"] is not None]
     worst: dict[str, tuple[float, float]] = {}
     for s in rows:
+        if s["paused"]:  # stopped at a fall until the tab resets it: not lagging, not measured
+            continue
         r, h = s["real_time_factor"] or 0.0, s["scene_rate"] or 0.0
         old = worst.get(s["id"], (9.0, 999.0))
         worst[s["id"]] = (min(old[0], r), min(old[1], h))
-    ok = sum(1 for r, h in worst.values() if r >= 0.97 and h >= 30)
+    ok = sum(1 for r, h in worst.values() if r >= 0.97 and h >= 30) if len(worst) == n else 0
     # ms of CPU per session-second, by stage
     per = 1e3 / (wall * n)
     breakdown = {k: (w1.get(k, 0.0) - w0.get(k, 0.0)) * per for k in STAGES}
@@ -289,7 +299,7 @@ async def presenter(base: str, n: int, seconds: float, proto: str) -> dict:
     """One student's moving session (coupled, pushed every 0.4 s) and ``n`` viewers of its
     watch link: the session's real-time factor and scene rate, each viewer's update rate."""
     stop = asyncio.Event()
-    student = Client(base.replace("http://", "ws://") + "/lab", proto, push=0.4)
+    student = Client(base.replace("http://", "ws://") + "/lab", proto, every={"Push forward": 0.4})
     tasks = [asyncio.create_task(student.run(stop))]
     t0 = time.monotonic()
     while not (rows := (await asyncio.to_thread(get, base + "/api/lab/sessions"))["sessions"]):
