@@ -333,8 +333,8 @@ def _design(args: argparse.Namespace) -> dict:
 def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
     """Build the designer's kernels for ``feet`` (``sim.design.prepare``), saying so if it
     took a compile. ``child``: in a child process, which fills numba's disk cache and exits;
-    this process then loads a size on its first use (~0.1 s) instead of keeping every size
-    in memory (~4 MiB each) and holding the GIL and the compiler's memory meanwhile."""
+    this process then loads a size from that cache on its first use instead of keeping
+    every size in memory and holding the GIL and the compiler's memory meanwhile."""
     t = time.perf_counter()
     if child:
         code = f"from footlab.sim.design import prepare; prepare({feet!r})"
