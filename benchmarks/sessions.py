@@ -155,6 +155,10 @@ def worker_cpu(base: str) -> dict[str, float]:
     return out
 
 
+class NotOpened(RuntimeError):
+    """The server could not open every session of a count: that count is not held."""
+
+
 async def measure(base: str, n: int, seconds: float, proto: str, api_pid: int | None, mix: bool) -> dict:
     ws_url = base.replace("http://", "ws://") + "/lab"
     stop = asyncio.Event()
@@ -165,9 +169,9 @@ async def measure(base: str, n: int, seconds: float, proto: str, api_pid: int | 
         c.case_set for c in clients
     ):
         if time.monotonic() - t0 > 90:
-            raise RuntimeError(
-                f"only {get(base + '/api/lab/sessions')['count']} of {n} sessions opened in 90 s"
-            )
+            stop.set()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            raise NotOpened(f"only {get(base + '/api/lab/sessions')['count']} of {n} sessions opened in 90 s")
         await asyncio.sleep(0.2)
     opened = time.monotonic() - t0
     await asyncio.sleep(3.5)  # the rates are over the last 3 s
@@ -226,7 +230,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def physics_cost(mix: bool = True, seconds: float = 6.0) -> float:
+def physics_cost(mix: bool = True, seconds: float = 16.0) -> float:
     """CPU seconds one session's physics and sampling take per sim second, ticked as the
     scheduler does (32 ticks a second, a frame each), no viewer; over the benchmark's mix."""
     from footlab.server.session import LabSession
@@ -236,7 +240,9 @@ def physics_cost(mix: bool = True, seconds: float = 6.0) -> float:
         s = LabSession("bench", case=case)
         s.advance(1000)
         t = time.process_time()
-        for _ in range(int(seconds * 32)):
+        for i in range(int(seconds * 32)):
+            if case == "independent" and i % int(RESET_EVERY * 32) == 0:  # as the tabs press Reset
+                s.reset()
             s.advance(31)
             s.frame()
         costs.append((time.process_time() - t) / (seconds * 32 * 31 * s.sim.ts))
@@ -258,7 +264,12 @@ def sweep(
     print(head)
     results = []
     for n in counts:
-        r = asyncio.run(measure(base, n, seconds, proto, pid, mix))
+        try:
+            r = asyncio.run(measure(base, n, seconds, proto, pid, mix))
+        except NotOpened as e:  # overloaded: the larger counts would not open either
+            print(f"{n:>4} {e}: not held; larger counts skipped", flush=True)
+            results.append({"n": n, "real_time_sessions": 0})
+            break
         print(
             f"{n:>4} {r['rtf_min']:>8.3f} {r['rtf_median']:>8.3f} {r['scene_hz_min']:>12.1f} "
             f"{r['scene_hz_median']:>6.1f} {r['client_msgs_per_s']:>13.1f} {r['kib_per_s_total']:>8.0f} "

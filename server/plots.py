@@ -152,3 +152,15 @@ def options(
         "axes": tuple(axes),
         "padding": (font_px // 2 + 4, 8, 0, 0),
     }
+
+
+def decimate(t: np.ndarray, ys: tuple[np.ndarray, ...], points: int, dt: float) -> tuple[np.ndarray, ...]:
+    """``(t, *ys)`` thinned to at most ~``points`` samples (a plot's width holds no more),
+    keeping every k-th sample counted from t = 0 (samples ``dt`` apart), so the samples kept
+    stay the same as the window scrolls (no shimmer), and the newest one always."""
+    k = -(-len(t) // points)
+    if k <= 1:
+        return (t, *ys)
+    keep = np.round(t / dt).astype(np.int64) % k == 0
+    keep[-1] = True
+    return (t[keep], *(y[keep] for y in ys))

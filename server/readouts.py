@@ -31,11 +31,12 @@ from footlab.server.content import (
 )
 from footlab.server.forceplate import PlateTrail, forceplate_svg
 from footlab.server.scene import Put
-from footlab.server.session import CASE_LABELS, DesignView, Frame, LabSession
+from footlab.server.session import CASE_LABELS, SAMPLE_DT, DesignView, Frame, LabSession
 from footlab.sim.biped import FEET
 from footlab.sim.model import plant
 
 PANEL_WIDTH = 400  # px of the left panel: the force plate and plots at a readable size
+PLOT_POINTS = 260  # samples a plot is sent at most: about one per 1.3 px of its width in the panel
 FONT, LARGE_FONT = 12, 17  # px of plot and figure labels, normal and Large text
 LARGE_CSS = (
     "<style>:root{--mantine-scale:1.3 !important}.footlab-readout{font-size:1.35em !important}</style>"
@@ -339,4 +340,4 @@ class Readouts:
                 opts = plots.options(ax, unit, self.font, limits[key])
                 for prop in ("scales", "axes", "padding"):
                     self.put_if_changed(handle, prop, f"{key}.{prop}", opts[prop], put)
-            put((handle, "data", (t, *ys)))
+            put((handle, "data", plots.decimate(t, ys, PLOT_POINTS, SAMPLE_DT)))

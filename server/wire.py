@@ -13,6 +13,7 @@ own setter queues, so an upgrade that changes them fails there, not in a browser
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -21,6 +22,43 @@ import numpy.typing as npt
 from viser import _messages as M
 from viser._gui_handles import GuiMarkdownHandle
 from viser._scene_handles import SceneNodeHandle
+from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+
+class LoopSideEvent(asyncio.Event):
+    """An ``asyncio.Event`` that only its own event loop sets.
+
+    viser's ``AsyncMessageBuffer.push`` calls ``message_event.set()`` from whichever thread
+    pushes (here the scheduler thread and viser's callback threads), then again through
+    ``call_soon_threadsafe``. ``asyncio.Event`` is not thread-safe: the off-loop ``set`` walks
+    the waiters while the loop adds or removes one, which raised "deque mutated during
+    iteration" in a push, failing that frame or that tab's GUI (seen under load in
+    ``tests/test_lab_fairness.py``). Every push also sets the event on its loop (directly or
+    at ``atomic_end``), and viser's only reader waits on it there, so the off-loop call is
+    left out."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        super().__init__()
+        self._owner = loop
+
+    def set(self) -> None:
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            return  # another thread: its call_soon_threadsafe(set) follows
+        if running is self._owner:
+            super().set()
+
+
+_buffer_init = AsyncMessageBuffer.__init__
+
+
+def _safe_buffer_init(self: AsyncMessageBuffer, *args: Any, **kwargs: Any) -> None:
+    _buffer_init(self, *args, **kwargs)
+    self.message_event = LoopSideEvent(self.event_loop)
+
+
+AsyncMessageBuffer.__init__ = _safe_buffer_init  # type: ignore[method-assign]  # before any server is made
 
 _DTYPES = (np.float16, np.float32, np.float64)
 _POSE = {"position": M.SetPositionMessage, "wxyz": M.SetOrientationMessage}

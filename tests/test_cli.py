@@ -163,14 +163,14 @@ def test_serve_answers_healthz():
         text=True,
     )
     try:
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 60  # a start, not its speed: other tests may hold the cores
         while True:
             assert proc.poll() is None, f"footlab serve exited: {proc.stderr.read()}"
             try:
                 r = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1)
                 break
             except httpx.TransportError:
-                assert time.monotonic() < deadline, "footlab serve did not answer within 20 s"
+                assert time.monotonic() < deadline, "footlab serve did not answer within 60 s"
                 time.sleep(0.1)
         assert r.status_code == 200 and r.json() == {"status": "ok"}
         d = httpx.post(f"http://127.0.0.1:{port}/api/design", json={"case": "sum"}, timeout=10)

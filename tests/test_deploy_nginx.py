@@ -26,7 +26,10 @@ pytestmark = pytest.mark.skipif(NGINX is None, reason="nginx is not installed (a
 STACK_PORTS: list[int] = []  # the replicas' own ports, for asking each how many sessions it holds
 
 
-def wait_http(url: str, timeout: float = 30.0) -> None:
+SERVE = [sys.executable, "-m", "footlab.server.cli", "serve", "--host", "127.0.0.1"]
+
+
+def wait_http(url: str, timeout: float = 90.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         with contextlib.suppress(httpx.HTTPError):
@@ -46,7 +49,8 @@ def stack(tmp_path_factory):
     sinks = [log.open("w") for log in logs]
     replicas = [
         subprocess.Popen(
-            [sys.executable, "-m", "footlab.server.cli", "serve", "--host", "127.0.0.1", "--port", str(p)],
+            # one lab and one API process per replica: the replicas are what this test spreads over
+            [*SERVE, "--port", str(p), "--lab-workers", "1", "--api-workers", "1"],
             stdout=sink,
             stderr=subprocess.STDOUT,
         )

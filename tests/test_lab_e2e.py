@@ -33,6 +33,7 @@ from footlab.server.camera import View, geom_corners, project
 from footlab.server.content import LESSONS
 from footlab.server.labcluster import LabConfig
 from footlab.server.labworker import Endpoint, LabNode, WorkerConfig
+from footlab.server.session import SAMPLE_DT
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -294,9 +295,9 @@ def test_a_watch_link_follows_the_session_read_only(lab_app):
 
 def test_views_and_cases_at_a_projectors_resolutions(lab_app):
     """One page, resized from 1366 x 768 to 1920 x 1080 (the view is framed again for the new
-    canvas); at each size the default view, then each paper case after ~8 s of sim time (at
-    twice real time); case 3 when both feet rock (~3.4 s), since one lifts soon after and the
-    biped falls and the lab stops."""
+    canvas); at each size the default view, then each paper case after 8 s of sim time;
+    case 3 when both feet rock (~3.4 s), since one lifts soon after and the biped falls and
+    the lab stops."""
     lab, base, ctx = lab_app
     tab = Tab(lab, base, ctx, SIZES[0])
     s = tab.session
@@ -314,18 +315,19 @@ def test_views_and_cases_at_a_projectors_resolutions(lab_app):
                 control(tab.page, "Controller case").click()
                 tab.page.get_by_role("option", name=case, exact=True).click()
                 assert poll(lambda case=case: s.case == case, 5), case
-                s.set_time_scale(2.0)
+                # The picture is of a state, not of a pace: the paused session is stepped
+                # (as Step does, a plot sample each) to it, not waited for in real time.
                 s.reset()
+                s.set_paused(True)
                 t0 = s.sim.t
                 if seconds is None:  # case 3: the moment both feet rock, before one lifts
                     rocking = {"left": "heel", "right": "toe"}
-                    assert poll(lambda r=rocking: s.frame().contact == r, 30), (case, s.frame().contact)
+                    while s.frame().contact != rocking and s.sim.t < t0 + 30:
+                        s.step(SAMPLE_DT)
+                    assert s.frame().contact == rocking, (case, s.frame().contact)
                 else:
-                    assert poll(lambda t0=t0, seconds=seconds: s.sim.t >= t0 + seconds, 30), (
-                        case,
-                        s.sim.t - t0,
-                    )
-                s.set_paused(True)
+                    while s.sim.t < t0 + seconds - 1e-9:
+                        s.step(SAMPLE_DT)
                 time.sleep(0.8)  # the last frames reach the page
                 check_view(tab, tab.shot(case), f"{size} {case} at {s.sim.t - t0:.1f} s")
                 s.set_paused(False)

@@ -18,7 +18,7 @@ from footlab.server import gains
 from footlab.server.camera import PRESETS, View, frame, geom_corners, inside, project
 from footlab.server.content import MAP_C, MAP_LIM, gain_map_svg
 from footlab.server.forceplate import PX_PER_MM, PlateTrail, forceplate_svg
-from footlab.server.plots import axis, extent, options
+from footlab.server.plots import axis, decimate, extent, options
 from footlab.server.scene import marker_offset
 from footlab.server.session import LabSession
 from footlab.sim.design import design
@@ -78,6 +78,18 @@ def test_uplot_options_are_json_with_the_ticks_labels_and_the_foot_edges():
 
 
 # -- markers on their soles ------------------------------------------------------------------
+
+
+def test_a_plot_is_thinned_to_its_width_with_the_same_samples_as_it_scrolls():
+    dt = 0.02
+    t = np.arange(0, 501) * dt + 3.0  # a full 10 s window, 3 s into the run
+    y = np.sin(t)
+    td, yd = decimate(t, (y,), 260, dt)
+    assert 240 <= len(td) <= 260 and td[-1] == t[-1] and np.array_equal(yd, np.sin(td))
+    later = decimate(t + dt, (y,), 260, dt)[0]  # one sample on: the kept ones stay kept
+    common = np.intersect1d(np.round(td / dt), np.round(later / dt))
+    assert len(common) >= len(td) - 2
+    assert len(decimate(t[:100], (y[:100],), 260, dt)[0]) == 100  # short enough: every sample
 
 
 @given(st.floats(-0.2, 0.2), st.sampled_from([1.0, 5.0, 20.0, 50.0]))

@@ -105,3 +105,54 @@ def test_the_queued_array_is_a_copy(server):
     got = queued(server, lambda: wire.apply([(arrows, "points", pts)]))
     pts[:] = 7.0  # the caller reuses its buffer before viser has sent the message
     assert serial(got)[0][2] == [np.ones((1, 2, 3), dtype=np.float32).tobytes()]
+
+
+def test_messages_pushed_from_threads_wake_the_loop_and_never_race_its_waiters():
+    """viser's message buffer is pushed from the scheduler and callback threads while its
+    event loop waits on it: every push must wake the loop (no lost wakeup), and a push
+    must never walk the loop's waiters from another thread."""
+    import asyncio
+    import sys
+    import threading
+
+    from viser import _messages as M
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    loop = asyncio.new_event_loop()
+    buf = AsyncMessageBuffer(loop, persistent_messages=False)
+    assert isinstance(buf.message_event, wire.LoopSideEvent)
+    pushes, errors = 20_000, []
+    seen = threading.Event()
+
+    async def consume() -> None:  # what viser's window loop does: wait, clear, read the counter
+        while buf.message_counter < pushes * 2:
+            await buf.message_event.wait()
+            buf.message_event.clear()
+        seen.set()
+
+    def push() -> None:
+        try:
+            for i in range(pushes):
+                buf.push(M.SetPositionMessage(f"/n{i % 7}", (0.0, 0.0, float(i))))
+        except Exception as e:  # noqa: BLE001 - the race surfaces as any error in push
+            errors.append(e)
+
+    # Threads switched as often as possible: with a plain asyncio.Event in the buffer this
+    # loses the loop's wakeup in every run (its future is completed from the pushing thread).
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        runner = threading.Thread(target=loop.run_until_complete, args=(consume(),), daemon=True)
+        runner.start()
+        threads = [threading.Thread(target=push) for _ in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        woke = seen.wait(10)
+    finally:
+        sys.setswitchinterval(interval)
+    assert woke, f"the loop missed a wakeup: {buf.message_counter} pushed"
+    runner.join(5)
+    loop.close()
+    assert not errors, errors[:3]
