@@ -1,6 +1,6 @@
 """Every input of the reliability issue, replayed against one ``footlab serve``.
 
-Starts ``footlab serve`` (one lab worker, one API process, ``--max-sessions 4``) in a fresh
+Starts ``footlab serve`` (``--max-sessions 4``, its default workers unless told) in a fresh
 working directory and sends each input that once stalled, crashed or leaked, one after the
 other, while a thread asks ``/healthz`` every 50 ms. It prints, per input, what the server
 answered and how long it took, then the totals the issue's goals are about: 5xx responses,
@@ -9,7 +9,7 @@ files left in its working directory, the processes' resident memory and descript
 and after, and whether the server still answers normally (Eq. 9's gains, a lab session)
 afterwards. Exits 1 on any 5xx, a dead server or a failed final check.
 
-    python benchmarks/attack.py
+    python benchmarks/attack.py [--api-workers N] [--lab-workers N]
 """
 
 from __future__ import annotations
@@ -34,11 +34,15 @@ import websockets
 HEALTH_EVERY = 0.05  # s between two /healthz probes
 results: list[tuple[str, str, float]] = []  # (input, what the server did, seconds)
 fives: list[str] = []  # every 5xx seen
+PROBES: list[tuple[float, float]] = []  # (perf_counter at the answer, /healthz latency ms)
 
 
 def note(what: str, did: str, seconds: float) -> None:
+    now = time.perf_counter()
+    during = [ms for t, ms in PROBES if now - seconds <= t <= now]
+    worst = f"{max(during):6.0f}" if during else "     -"
     results.append((what, did, seconds))
-    print(f"  {what:<58} {did:<44} {seconds:7.2f} s", flush=True)
+    print(f"  {what:<56} {did:<42} {seconds:6.2f} s {worst} ms", flush=True)
 
 
 def codes(rs: list[httpx.Response], what: str) -> str:
@@ -67,6 +71,7 @@ class Health(threading.Thread):
                 except httpx.HTTPError:
                     ok = False
                 self.times.append(time.perf_counter() - t if ok else 10.0)
+                PROBES.append((time.perf_counter(), self.times[-1] * 1e3))
                 self.failures += not ok
                 self.stop.wait(HEALTH_EVERY)
 
@@ -101,7 +106,11 @@ async def ws_close(
                 async with asyncio.timeout(wait):
                     async for _ in ws:
                         pass
-            return f"close {ws.close_code}", time.perf_counter() - t
+            if ws.close_code is None:
+                return f"session open after {wait:g} s", time.perf_counter() - t
+            return f"closed by the server: {ws.close_code}", time.perf_counter() - t
+    except websockets.ConnectionClosed as e:
+        return f"closed by the server: {e.rcvd.code if e.rcvd else None}", time.perf_counter() - t
     except websockets.InvalidStatus as e:
         code = e.response.status_code
         if code >= 500:
@@ -182,8 +191,14 @@ async def attacks(base: str, proto: str) -> None:
             time.perf_counter() - t,
         )
 
+        async def page() -> httpx.Response:  # read as sent (gzip): inflating 200 pages here
+            async with c.stream("GET", "/lab/") as r:  # would take the server's cores
+                async for _ in r.aiter_raw():
+                    pass
+                return r
+
         t = time.perf_counter()
-        rs = await asyncio.gather(*(c.get("/lab/") for _ in range(200)))
+        rs = await asyncio.gather(*(page() for _ in range(200)))
         note("200 concurrent GET /lab/", codes(rs, "lab pages"), time.perf_counter() - t)
 
         q = await widget(ws_url, proto, "log10 Q θ")
@@ -263,15 +278,23 @@ def _closed(s: socket.socket) -> bool:
 
 
 def main() -> int:
+    import argparse
+
     import viser
 
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--api-workers", type=int, help="footlab serve --api-workers (default: its default)")
+    ap.add_argument("--lab-workers", type=int, help="footlab serve --lab-workers (default: its default)")
+    args = ap.parse_args()
     proto = f"viser-v{viser.__version__}"
     work = Path(tempfile.mkdtemp(prefix="footlab-attack-"))
     port = sessions.free_port()
     log = work / "server.log"
     env = {**os.environ, "FOOTLAB_REPORT_DIR": str(work / "reproduction")}
     cmd = [sys.executable, "-m", "footlab.server.cli", "serve", "--port", str(port)]
-    cmd += ["--lab-workers", "1", "--api-workers", "1", "--max-sessions", "4"]
+    cmd += ["--max-sessions", "4"]
+    for flag, n in (("--api-workers", args.api_workers), ("--lab-workers", args.lab_workers)):
+        cmd += [flag, str(n)] if n else []
     with log.open("wb") as sink:
         proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=sink, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
@@ -288,6 +311,7 @@ def main() -> int:
         health = Health(base)
         health.start()
         print(f"footlab serve on {base} (cwd {work})\n")
+        print(f"  {'input':<56} {'what the server did':<42} {'took':>8} {'/healthz max':>12}")
         asyncio.run(attacks(base, proto))
         health.stop.set()
         health.join()
@@ -310,7 +334,7 @@ def main() -> int:
         d = httpx.post(base + "/api/design", json={"case": "coupled"}, timeout=30).json()
         p_gain = d["structure"]["P"]
         opened, _ = asyncio.run(ws_close(base.replace("http://", "ws://") + "/lab", proto, wait=2))
-        ok = abs(p_gain - 468.48) < 0.01 and opened == "close 1000"  # 1000: the tab itself closed
+        ok = abs(p_gain - 468.48) < 0.01 and opened.startswith("session open")
         print(f"afterwards: POST /api/design P = {p_gain:.2f} (Eq. 9: 468.48); a lab tab: {opened}")
         alive = proc.poll() is None
         return 0 if alive and not fives and ok and health.failures == 0 else 1

@@ -285,6 +285,36 @@ def cases() -> dict:
     return {"cases": out, "max_feet": MAX_FEET}
 
 
+async def read_body(receive) -> bytes | None:
+    """A request's whole body from ASGI ``receive`` (None: the client went away)."""
+    chunks = []
+    while True:
+        message = await receive()
+        if message["type"] == "http.disconnect":
+            return None
+        chunks.append(message.get("body", b""))
+        if not message.get("more_body", False):
+            return b"".join(chunks)
+
+
+def replaying(body: bytes, receive):
+    """An ASGI ``receive`` that gives ``body`` once again, then what ``receive`` gives."""
+    replayed = False
+
+    async def replay():
+        nonlocal replayed
+        if replayed:
+            return await receive()
+        replayed = True
+        return {"type": "http.request", "body": body, "more_body": False}
+
+    return replay
+
+
+def _json(scope) -> bool:
+    return (b"content-type", b"application/json") in scope["headers"]
+
+
 class FastDesign:
     """POST /api/design without FastAPI's request handling, for the requests that need none.
 
@@ -302,17 +332,11 @@ class FastDesign:
         self.route = route  # the FastAPI route of POST /api/design (documentation, errors)
 
     async def __call__(self, scope, receive, send) -> None:
-        chunks = []
-        while True:
-            message = await receive()
-            if message["type"] == "http.disconnect":
-                return
-            chunks.append(message.get("body", b""))
-            if not message.get("more_body", False):
-                break
-        body = b"".join(chunks)
+        body = await read_body(receive)
+        if body is None:
+            return
         req = None
-        if (b"content-type", b"application/json") in scope["headers"]:
+        if _json(scope):
             try:
                 req = DesignRequest.model_validate_json(body)
             except ValidationError:
@@ -324,16 +348,38 @@ class FastDesign:
             await send({"type": "http.response.start", "status": 200, "headers": headers})
             await send({"type": "http.response.body", "body": answer})
             return
-        replayed = False
+        await self.route.handle(scope, replaying(body, receive), send)
 
-        async def replay():
-            nonlocal replayed
-            if replayed:
-                return await receive()
-            replayed = True
-            return {"type": "http.request", "body": body, "more_body": False}
 
-        await self.route.handle(scope, replay, send)
+class OffLoop:
+    """A route whose body is parsed, checked and answered in a worker thread.
+
+    FastAPI parses and validates a body on the event loop before a sync route runs in its
+    thread pool; for a large body (a simulation's 25,000 pushes, ~1 MB) that held the loop,
+    and every request behind it, for ~0.1 s each. Here ``model.model_validate_json`` and
+    the route's function run in one worker thread; a body that fails validation (or is not
+    JSON) is replayed to the FastAPI route, so its errors are word for word that route's.
+    What the function raises goes to the app's handlers, as the route's would."""
+
+    def __init__(self, route, model, endpoint: Callable) -> None:
+        self.route, self.model, self.endpoint = route, model, endpoint
+
+    def _answer(self, body: bytes) -> Response | None:
+        try:
+            req = self.model.model_validate_json(body)
+        except ValidationError:
+            return None
+        return self.endpoint(req)
+
+    async def __call__(self, scope, receive, send) -> None:
+        body = await read_body(receive)
+        if body is None:
+            return
+        response = await anyio.to_thread.run_sync(self._answer, body) if _json(scope) else None
+        if response is None:
+            await self.route.handle(scope, replaying(body, receive), send)
+            return
+        await response(scope, receive, send)
 
 
 @router.post("/design", summary="Design the gains of one case", response_model=DesignOut)
@@ -388,6 +434,17 @@ def simulate_(req: SimulateRequest):
             "series": samples,
         }
     )
+
+
+router.routes.insert(
+    0,
+    Route(
+        "/api/simulate",
+        OffLoop(router.routes[-1], SimulateRequest, simulate_),
+        methods=["POST"],
+        include_in_schema=False,
+    ),
+)
 
 
 # --- POST /api/design/table -------------------------------------------------------------------

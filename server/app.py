@@ -22,7 +22,7 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from footlab.server.api import router
+from footlab.server.api import replaying, router
 from footlab.server.labcluster import LabCluster, LabConfig
 from footlab.server.labcluster import router as lab_router
 from footlab.server.proxy import router as proxy_router
@@ -91,16 +91,7 @@ class BodyLimit:
                 return await self._too_large(limit, scope, receive, send)
             if not message.get("more_body", False):
                 break
-        body, replayed = b"".join(chunks), False
-
-        async def replay():
-            nonlocal replayed
-            if replayed:
-                return await receive()
-            replayed = True
-            return {"type": "http.request", "body": body, "more_body": False}
-
-        await self.app(scope, replay, send)
+        await self.app(scope, replaying(b"".join(chunks), receive), send)
 
     async def _too_large(self, limit, scope, receive, send):
         detail = f"request body too large: the limit is {limit} bytes ({limit // 1024} KiB)"

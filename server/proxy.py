@@ -4,8 +4,9 @@ viser is not ASGI: it serves its client page and its WebSocket on a port of its 
 lab runs in worker processes (``server.labworker``). So that a deployment has one public
 port, the app forwards
 
-- ``GET /lab/<path>`` to any live worker (they all serve the same client page), streaming
-  the body through undecoded (viser gzips its 800 KB page); ``/lab/watch/<id>/<path>`` too;
+- ``GET /lab/<path>`` to any live worker (they all serve the same client page), the body
+  passed through undecoded (viser gzips its page) and kept for the next request;
+  ``/lab/watch/<id>/<path>`` too;
 - the WebSocket at ``/lab`` (viser's client connects to its page's URL without the trailing
   slash): the proxy reserves a place on the least loaded worker (``LabCluster.place``), then
   relays every frame both ways, with the subprotocol the browser offers (``viser-v<version>``:
@@ -80,6 +81,13 @@ WORKER_GONE = (
 )
 
 
+# The lab's client files (viser's page is ~650 KB gzipped) are the same from every worker
+# for the life of this process: kept here after the first answer, a page costs one socket
+# write instead of a relay through this event loop (200 pages at once held it ~4 s).
+CACHE_FILE, CACHE_TOTAL = 4 << 20, 32 << 20  # bytes per file and in all
+_files: dict[tuple[str, str], tuple[dict[str, str], bytes]] = {}  # (path, accept-encoding) -> answer
+
+
 def _lab(app) -> LabCluster | None:
     return getattr(app.state, "lab", None)
 
@@ -118,6 +126,14 @@ async def lab_http(request: Request, path: str) -> Response:
         path = path[len(WATCH) + 1 :].partition("/")[2]
     elif path in ("", "index.html") and await lab.full():
         return HTMLResponse(full_page(await _full_message(lab)), status_code=503)
+    key = (path, request.headers.get("accept-encoding", ""))
+    cacheable = request.method == "GET" and not request.query_params
+    cacheable = (
+        cacheable and "if-none-match" not in request.headers and "if-modified-since" not in request.headers
+    )
+    if cacheable and key in _files:
+        kept, body = _files[key]
+        return Response(body, status_code=200, headers=kept)
     headers = {k: v for k, v in request.headers.items() if k.lower() in PASS_REQUEST}
     client: httpx.AsyncClient = request.app.state.http
     try:
@@ -141,6 +157,17 @@ async def lab_http(request: Request, path: str) -> Response:
     if request.method == "HEAD":
         await r.aclose()
         return Response(b"", status_code=r.status_code, headers=out)
+    size = int(r.headers.get("content-length", CACHE_FILE + 1))
+    if cacheable and r.status_code == 200 and size <= CACHE_FILE:
+        try:
+            body = b"".join([chunk async for chunk in r.aiter_raw()])
+        except httpx.HTTPError as e:
+            return JSONResponse({"detail": f"the lab server broke off ({type(e).__name__}); try again"}, 502)
+        finally:
+            await r.aclose()
+        if sum(len(b) for _, b in _files.values()) + len(body) <= CACHE_TOTAL:
+            _files[key] = (out, body)
+        return Response(body, status_code=200, headers=out)
     # raw: viser's gzip passes through as it is; the upstream is closed when the body is sent
     return StreamingResponse(
         r.aiter_raw(), status_code=r.status_code, headers=out, background=BackgroundTask(r.aclose)

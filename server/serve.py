@@ -214,9 +214,13 @@ def _freeze() -> None:
 def app_from_env():
     """The app of one of several API processes (uvicorn's factory, run in each of them)."""
     from footlab.server.app import create_app
+    from footlab.sim.design import prepare
 
     settings = ServeSettings.from_env()
     quiet_repeats()
+    # The two-foot kernels from numba's disk cache (the supervisor built them): loaded here,
+    # before this process listens, not by its first design request (up to ~1 s of its GIL).
+    prepare([2])
     app = create_app(
         lab=LabConfig(
             endpoints=settings.endpoints, max_sessions=settings.max_sessions, max_viewers=settings.max_viewers

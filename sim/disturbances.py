@@ -32,6 +32,7 @@ DEFAULT_OFFSETS = (0.0, -0.5)  # N m, left and right: the paper's right-ankle mi
 # Pushes per run. The cost is linear in their number (a sort and a cumulative sum), so the cap
 # only bounds the memory of one request; a 1 MiB REST body holds about 30,000 pushes.
 MAX_PUSHES = 25_000
+_INF = float("inf")
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,9 @@ class Push:
     force: float  # N, + pushes forward
 
     def __post_init__(self) -> None:
+        t, d, f = self.t, self.duration, self.force
+        if type(t) is type(d) is type(f) is float and 0.0 <= t < _INF and 0.0 < d < _INF and -_INF < f < _INF:
+            return  # the common case in one comparison (a REST request may hold 25,000 pushes)
         check_range("push t", self.t, 0.0, unit="s")
         check_positive("push duration", self.duration, "s")
         check_finite("push force", self.force)

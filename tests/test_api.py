@@ -611,3 +611,31 @@ def test_batch_fields_keep_only_those_keys_with_the_same_values(client):
             assert got == ({"error": want["error"]} if "error" in want else {k: want[k] for k in fields})
     r = client.post("/api/design/batch", json={"items": items, "fields": ["gains"]})
     assert r.status_code == 422 and "fields[0]" in r.json()["detail"]
+
+
+def test_a_simulation_is_parsed_checked_and_run_off_the_event_loop(client, monkeypatch):
+    # A 1 MB body of pushes took ~0.1 s of the loop to validate (benchmarks/attack.py): the
+    # body's validation and the run happen in a worker thread, and a bad body still gets
+    # FastAPI's own error from the route.
+    import asyncio
+
+    from footlab.server import api
+
+    threads = []
+    validate = api.SimulateRequest.model_validate_json
+
+    def spy(body, *a, **k):
+        try:
+            asyncio.get_running_loop()
+            threads.append("loop")
+        except RuntimeError:
+            threads.append("worker")
+        return validate(body, *a, **k)
+
+    monkeypatch.setattr(api.SimulateRequest, "model_validate_json", spy)
+    pushes = [{"t": i * 0.002, "duration": 0.001, "force": 1} for i in range(2000)]
+    r = client.post("/api/simulate", json={"duration": 5, "pushes": pushes})
+    assert r.status_code == 200, r.text
+    assert threads == ["worker"], threads
+    bad = client.post("/api/simulate", json={"duration": "long"})
+    assert bad.status_code == 422 and "duration" in bad.text, bad.text

@@ -119,6 +119,30 @@ def test_the_client_page_is_streamed_with_its_gzip(lab2):
     assert r.status_code == 307 and r.headers["location"] == "/lab/"
 
 
+def test_the_client_page_is_relayed_once_then_kept(lab2, monkeypatch):
+    base, app = lab2
+    proxy._files.clear()
+    upstream = []
+    send = app.state.http.send
+
+    async def counted(req, **kw):
+        if req.url.path != "/status":  # the workers' control API goes through this client too
+            upstream.append(str(req.url))
+        return await send(req, **kw)
+
+    monkeypatch.setattr(app.state.http, "send", counted)
+    pages = [httpx.get(base + "/lab/", headers={"accept-encoding": "gzip"}) for _ in range(3)]
+    assert [p.status_code for p in pages] == [200] * 3
+    assert all(p.content == CLIENT_PAGE.read_bytes() for p in pages)
+    assert all(p.headers["content-encoding"] == "gzip" for p in pages)
+    assert len(upstream) == 1, upstream  # the second and third from the proxy's copy
+    httpx.get(base + "/lab/", headers={"accept-encoding": "identity"})  # another encoding: its own copy
+    httpx.get(base + "/lab/?v=2")  # a query: always relayed
+    assert httpx.get(base + "/lab/missing.js").status_code == 404
+    assert httpx.get(base + "/lab/missing.js").status_code == 404  # a 404 is never kept
+    assert len(upstream) == 5, upstream
+
+
 @pytest.mark.parametrize("path", ["/lab/a%00b", "/lab/a%0db", "/lab/a%1fb", "/lab/a%7fb"])
 def test_a_control_character_in_a_lab_path_is_a_400(lab2, path):
     r = httpx.get(lab2[0] + path)
