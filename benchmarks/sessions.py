@@ -309,6 +309,9 @@ def serve(workers: int, cap: int):
 async def presenter(base: str, n: int, seconds: float, proto: str) -> dict:
     """One student's moving session (coupled, pushed every 0.4 s) and ``n`` viewers of its
     watch link: the session's real-time factor and scene rate, each viewer's update rate."""
+    t0 = time.monotonic()  # the previous run's session ends first (else its watch link is taken)
+    while (await asyncio.to_thread(get, base + "/api/lab/sessions"))["count"] and time.monotonic() - t0 < 15:
+        await asyncio.sleep(0.2)
     stop = asyncio.Event()
     student = Client(base.replace("http://", "ws://") + "/lab", proto, every={"Push forward": 0.4})
     tasks = [asyncio.create_task(student.run(stop))]
@@ -323,7 +326,8 @@ async def presenter(base: str, n: int, seconds: float, proto: str) -> dict:
     t0 = time.monotonic()
     while (await asyncio.to_thread(get, base + "/api/lab/sessions"))["sessions"][0]["viewers"] < n:
         if time.monotonic() - t0 > 60:
-            raise RuntimeError(f"only {rows[0]['viewers']} of {n} viewers attached in 60 s")
+            got = (await asyncio.to_thread(get, base + "/api/lab/sessions"))["sessions"][0]["viewers"]
+            raise RuntimeError(f"only {got} of {n} viewers attached in 60 s")
         await asyncio.sleep(0.3)
     await asyncio.sleep(3.5)
     m0 = [v.messages for v in viewers]
