@@ -355,10 +355,11 @@ class OffLoop:
     """A route whose body is parsed, checked and answered in a worker thread.
 
     FastAPI parses and validates a body on the event loop before a sync route runs in its
-    thread pool; for a large body (a simulation's 25,000 pushes, ~1 MB) that held the loop,
-    and every request behind it, for ~0.1 s each. Here ``model.model_validate_json`` and
-    the route's function run in one worker thread; a body that fails validation (or is not
-    JSON) is replayed to the FastAPI route, so its errors are word for word that route's.
+    thread pool; a large body (a simulation's thousands of pushes) held the loop, and every
+    request behind it, meanwhile (``benchmarks/attack.py`` measures it). Here
+    ``model.model_validate_json`` and the route's function run in one worker thread; a body
+    that fails validation (or is not JSON) is replayed to the FastAPI route, so its errors
+    are word for word that route's.
     What the function raises goes to the app's handlers, as the route's would."""
 
     def __init__(self, route, model, endpoint: Callable) -> None:

@@ -81,9 +81,9 @@ WORKER_GONE = (
 )
 
 
-# The lab's client files (viser's page is ~650 KB gzipped) are the same from every worker
+# The lab's client files (viser's page is large even gzipped) are the same from every worker
 # for the life of this process: kept here after the first answer, a page costs one socket
-# write instead of a relay through this event loop (200 pages at once held it ~4 s).
+# write instead of a relay through this event loop (benchmarks/attack.py sends 200 at once).
 CACHE_FILE, CACHE_TOTAL = 4 << 20, 32 << 20  # bytes per file and in all
 _files: dict[tuple[str, str], tuple[dict[str, str], bytes]] = {}  # (path, accept-encoding) -> answer
 

@@ -219,7 +219,7 @@ def app_from_env():
     settings = ServeSettings.from_env()
     quiet_repeats()
     # The two-foot kernels from numba's disk cache (the supervisor built them): loaded here,
-    # before this process listens, not by its first design request (up to ~1 s of its GIL).
+    # before this process listens, not by its first design request (holding its GIL).
     prepare([2])
     app = create_app(
         lab=LabConfig(

@@ -614,7 +614,7 @@ def test_batch_fields_keep_only_those_keys_with_the_same_values(client):
 
 
 def test_a_simulation_is_parsed_checked_and_run_off_the_event_loop(client, monkeypatch):
-    # A 1 MB body of pushes took ~0.1 s of the loop to validate (benchmarks/attack.py): the
+    # A large body of pushes held the event loop while it was validated (benchmarks/attack.py): the
     # body's validation and the run happen in a worker thread, and a bad body still gets
     # FastAPI's own error from the route.
     import asyncio
