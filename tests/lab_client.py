@@ -28,6 +28,22 @@ HELLO = {
 }
 
 
+def hello() -> bytes:
+    """The first message a viser client sends (its camera); viser registers the client, and
+    the lab opens its session, when it arrives."""
+    return msgspec.msgpack.encode(HELLO)
+
+
+def wait_for(pred, timeout: float = 10.0, step: float = 0.05):
+    """pred() until it returns something truthy (then that), or its value at ``timeout`` s."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if v := pred():
+            return v
+        time.sleep(step)
+    return pred()
+
+
 def decode(frame: bytes) -> list[dict]:
     """The messages of one server frame: [8 B size][8 B compressed size][zstd msgpack][buffers]."""
     size = int.from_bytes(frame[:8], "little")
@@ -50,7 +66,7 @@ class LabClient:
         )
         self.messages: list[dict] = []
         self._lock = threading.Lock()
-        self.ws.send(msgspec.msgpack.encode(HELLO))
+        self.ws.send(hello())
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -73,12 +89,8 @@ class LabClient:
 
     def wait(self, pred, timeout: float = 20.0):
         """pred(messages) until it returns something truthy (then that), or raise."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            v = pred(self.snapshot())
-            if v:
-                return v
-            time.sleep(0.05)
+        if v := wait_for(lambda: pred(self.snapshot()), timeout):
+            return v
         raise TimeoutError(f"no message matched in {timeout} s")
 
     def widget(self, label: str, timeout: float = 30.0) -> str:

@@ -14,9 +14,9 @@ import time
 
 import msgspec
 import pytest
-from lab_client import LabClient
+from lab_client import LabClient, wait_for
 from live_server import live_server
-from test_lab_proxy import sessions, wait_for
+from test_lab_proxy import sessions
 
 from footlab.server.app import create_app
 from footlab.server.labcluster import LabConfig
@@ -72,7 +72,7 @@ def test_a_flooding_tab_does_not_stall_the_others(lab):
     try:
         for c in (*others, flooder):
             c.widget("Controller case")
-        assert wait_for(lambda: sessions(base)["count"] == 3)
+        assert wait_for(lambda: sessions(base)["count"] == 3, 5.0)
         mine = {s["id"] for s in sessions(base)["sessions"]}
         time.sleep(3.5)  # a full window of real-time factors
         # The same window without a flood: on a machine other jobs load, the bar is what

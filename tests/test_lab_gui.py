@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from lab_client import LabClient
+from lab_client import LabClient, wait_for
 from live_server import free_port
 
 from footlab.server.lab import Lab
@@ -47,16 +47,6 @@ def tab(lab):
     end = time.monotonic() + 5
     while time.monotonic() < end and view.session.sid in lab.registry.sids():
         time.sleep(0.05)
-
-
-def wait_for(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.05)
-    return pred()
 
 
 def no_traceback(caplog, capfd) -> None:

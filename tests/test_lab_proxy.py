@@ -17,6 +17,7 @@ import pytest
 import viser
 import websockets
 import zstandard
+from lab_client import hello, wait_for
 from live_server import free_port, live_server
 
 import footlab.server.proxy as proxy
@@ -28,34 +29,6 @@ PROTO = f"viser-v{viser.__version__}"
 CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
 
 
-def camera_hello() -> bytes:
-    """The first message a viser client sends; viser registers a client (and we open its
-    session) when it arrives."""
-    return msgspec.msgpack.encode(
-        {
-            "type": "ViewerCameraMessage",
-            "wxyz": [1.0, 0.0, 0.0, 0.0],
-            "position": [3.0, 0.0, 1.0],
-            "fov": 1.0,
-            "near": 0.01,
-            "far": 100.0,
-            "image_height": 480,
-            "image_width": 640,
-            "look_at": [0.0, 0.0, 0.0],
-            "up_direction": [0.0, 0.0, 1.0],
-        }
-    )
-
-
-def wait_for(pred, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return pred()
-
-
 def ws_url(base: str, path: str = "/lab") -> str:
     return base.replace("http://", "ws://") + path
 
@@ -63,7 +36,7 @@ def ws_url(base: str, path: str = "/lab") -> str:
 async def viser_client(base: str, proto: str = PROTO, **kw):
     """A minimal viser browser: connect through the proxy, say hello, read the first update."""
     ws = await websockets.connect(ws_url(base), subprotocols=[proto], max_size=None, max_queue=None, **kw)
-    await ws.send(camera_hello())
+    await ws.send(hello())
     await asyncio.wait_for(ws.recv(), 10)
     return ws
 
@@ -176,7 +149,7 @@ def test_a_version_mismatch_close_reaches_the_browser(lab2):
     async def go():
         ws = await websockets.connect(ws_url(lab2[0], "/lab/"), subprotocols=["viser-v0.0.0"])
         try:  # viser may close before this hello goes out
-            await ws.send(camera_hello())
+            await ws.send(hello())
         except websockets.ConnectionClosed as e:
             return e.rcvd
         return await closed(ws)
@@ -192,7 +165,7 @@ def test_the_cap_holds_atomically_with_1013_and_a_message(lab2):
 
     async def one():
         ws = await websockets.connect(ws_url(base), subprotocols=[PROTO], max_size=None, max_queue=None)
-        await ws.send(camera_hello())
+        await ws.send(hello())
         got = []
         try:
             async with asyncio.timeout(4.0):
@@ -273,7 +246,7 @@ def test_a_direct_connection_to_the_worker_is_refused(lab2):
 
     async def go():
         ws = await websockets.connect(f"ws://127.0.0.1:{st['viser_port']}/", subprotocols=[PROTO])
-        await ws.send(camera_hello())
+        await ws.send(hello())
         return await closed(ws)
 
     rcvd = asyncio.run(go())
@@ -313,7 +286,7 @@ def test_open_close_cycles_leave_no_sessions_views_or_threads(lab2):
     async def cycles(n: int) -> None:
         for i in range(n):
             ws = await websockets.connect(url, subprotocols=[PROTO], max_size=None, max_queue=None)
-            await ws.send(camera_hello())
+            await ws.send(hello())
             if i % 2:
                 await asyncio.wait_for(ws.recv(), 10)  # fully built ...
                 await ws.close()

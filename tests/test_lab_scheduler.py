@@ -4,19 +4,10 @@ viewer told, and nothing one session raises stops the thread the others run on."
 
 from __future__ import annotations
 
-import time
+from lab_client import wait_for
 
 from footlab.server.scheduler import MAX_ERRORS, STOPPED, SessionRegistry
 from footlab.server.session import LabSession
-
-
-def wait_for(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
 
 
 def test_a_failing_render_keeps_the_physics_and_stops_the_session_after_max_errors():

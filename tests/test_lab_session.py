@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from lab_client import wait_for
 
 from footlab.server.content import LESSONS, design_markdown, foot_load, lesson_text
 from footlab.server.scheduler import CapacityError, SessionRegistry
@@ -22,15 +23,6 @@ from footlab.sim.design import K_PAPER, design
 @pytest.fixture
 def session():
     return LabSession("t")
-
-
-def wait_for(pred, timeout=5.0, step=0.02):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(step)
-    return pred()
 
 
 # -- controls reach the sim ----------------------------------------------------------------
@@ -420,7 +412,7 @@ def test_closing_sessions_frees_them_and_leaks_no_threads():
     for i in range(8):
         sid = f"s{i}"
         reg.open(sid, render=lambda s, plots: calls.append(s.sid))
-        assert wait_for(lambda sid=sid: sid in calls)
+        assert wait_for(lambda sid=sid: sid in calls, 5.0)
         reg.close(sid)
         n = len(calls)
         time.sleep(0.1)
@@ -428,7 +420,7 @@ def test_closing_sessions_frees_them_and_leaks_no_threads():
     assert len(reg) == 0
     assert threading.active_count() <= base + 1, "one scheduler thread at most"
     reg.close_all()
-    assert wait_for(lambda: threading.active_count() <= base), "the scheduler outlived close_all"
+    assert wait_for(lambda: threading.active_count() <= base, 5.0), "the scheduler outlived close_all"
 
 
 def test_sessions_report_their_rates():
@@ -457,9 +449,9 @@ def test_an_exception_in_one_session_is_contained():
     bad = reg.open("bad", render=broken)
     good = reg.open("good")
     try:
-        assert wait_for(lambda: bad.errors >= 3)
+        assert wait_for(lambda: bad.errors >= 3, 5.0)
         t = good.sim.t
-        assert wait_for(lambda: good.sim.t > t + 0.3), "the healthy session must keep running"
+        assert wait_for(lambda: good.sim.t > t + 0.3, 5.0), "the healthy session must keep running"
         assert good.errors == 0
         assert bad.sim.t > 0, "the failing session still steps"
     finally:
