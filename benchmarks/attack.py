@@ -80,11 +80,6 @@ def processes(base: str, api_pid: int) -> list[int]:
     return [api_pid, *sessions.worker_pids(base)]
 
 
-def rss_mib(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024
-
-
 def fds(pid: int) -> int:
     return len(os.listdir(f"/proc/{pid}/fd"))
 
@@ -306,7 +301,7 @@ def main() -> int:
             time.sleep(0.1)
         time.sleep(2)
         pids = processes(base, proc.pid)
-        before = {p: (rss_mib(p), fds(p)) for p in pids}
+        before = {p: (sessions.rss_mib(p), fds(p)) for p in pids}
         log0 = log.stat().st_size
         health = Health(base)
         health.start()
@@ -316,7 +311,7 @@ def main() -> int:
         health.stop.set()
         health.join()
         time.sleep(6)  # sessions closed, fds given back
-        after = {p: (rss_mib(p), fds(p)) for p in processes(base, proc.pid) if p in before}
+        after = {p: (sessions.rss_mib(p), fds(p)) for p in processes(base, proc.pid) if p in before}
         ms = sorted(t * 1e3 for t in health.times)
         p99 = ms[min(len(ms) - 1, int(0.99 * len(ms)))]
         print(f"\n5xx responses: {len(fives)}" + "".join(f"\n  {f}" for f in fives))

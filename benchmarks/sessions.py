@@ -68,6 +68,15 @@ def get(url: str) -> dict:
         return json.load(r)
 
 
+def rss_mib(pid: int) -> float:
+    """Resident memory of a process, MiB (Linux /proc)."""
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    raise RuntimeError(f"no VmRSS for pid {pid}")
+
+
 def cpu_seconds(pid: int) -> float:
     """User + system CPU time of a process, s (Linux /proc)."""
     with open(f"/proc/{pid}/stat") as f:

@@ -28,14 +28,6 @@ from footlab.server.labworker import TRIM_EVERY
 SETTLE = TRIM_EVERY + 0.5  # s to wait before each reading
 
 
-def rss_mib(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    raise RuntimeError(f"no VmRSS for pid {pid}")
-
-
 async def tab(url: str, proto: str, i: int) -> None:
     ws = await websockets.connect(url, subprotocols=[proto], max_size=None, max_queue=None)
     await ws.send(sessions.HELLO)
@@ -54,7 +46,7 @@ async def soak(
 
     proto = f"viser-v{viser.__version__}"
     url = base.replace("http://", "ws://") + "/lab"
-    marks = [(0, {k: rss_mib(p) for k, p in pids.items()})]
+    marks = [(0, {k: sessions.rss_mib(p) for k, p in pids.items()})]
     done = 0
     while done < cycles:
         batch = min(parallel, cycles - done)
@@ -67,7 +59,7 @@ async def soak(
             await asyncio.sleep(0.05)
         if done // every > (done - batch) // every or (done - batch < start <= done) or done == cycles:
             await asyncio.sleep(SETTLE)  # the worker gives freed memory back every TRIM_EVERY s
-            marks.append((done, {k: rss_mib(p) for k, p in pids.items()}))
+            marks.append((done, {k: sessions.rss_mib(p) for k, p in pids.items()}))
             print(
                 f"{done:>5} cycles: " + ", ".join(f"{k} {v:.1f} MiB" for k, v in marks[-1][1].items()),
                 flush=True,
