@@ -118,7 +118,7 @@ def test_lab_websockets_through_nginx_stick_to_one_replica_each(stack):
 
     import viser
     import websockets
-    from test_lab_proxy import camera_hello
+    from lab_client import hello
 
     url, _ = stack
     replicas = list(STACK_PORTS)
@@ -132,7 +132,7 @@ def test_lab_websockets_through_nginx_stick_to_one_replica_each(stack):
             max_queue=None,
             local_addr=(f"127.0.0.{k}", 0),
         )
-        await ws.send(camera_hello())
+        await ws.send(hello())
         await asyncio.wait_for(ws.recv(), 15)  # the scene starts to arrive: a session is live
         return ws
 

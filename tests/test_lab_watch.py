@@ -8,9 +8,9 @@ import time
 
 import httpx
 import pytest
-from lab_client import LabClient
+from lab_client import LabClient, wait_for
 from live_server import live_server
-from test_lab_proxy import CLIENT_PAGE, sessions, wait_for
+from test_lab_proxy import CLIENT_PAGE, sessions
 from websockets.exceptions import ConnectionClosed
 
 from footlab.server.app import create_app
@@ -49,7 +49,7 @@ def test_viewers_follow_a_session_read_only_and_end_with_it(lab):
     student = LabClient(url=ws(base, "/lab"))
     try:
         student.widget("Controller case")
-        assert wait_for(lambda: sessions(base)["count"] == 1)
+        assert wait_for(lambda: sessions(base)["count"] == 1, 5.0)
         row = sessions(base)["sessions"][0]
         sid, url = row["id"], row["watch_url"]
         assert url == f"/lab/watch/{sid}/" and row["viewers"] == 0
@@ -60,7 +60,7 @@ def test_viewers_follow_a_session_read_only_and_end_with_it(lab):
         try:
             for v in viewers:  # the session's readouts, live, with the running case
                 v.wait(lambda _, v=v: [t for t in v.texts() if CASE_LABELS["coupled"] in t])
-            assert wait_for(lambda: sessions(base)["sessions"][0]["viewers"] == 2)
+            assert wait_for(lambda: sessions(base)["sessions"][0]["viewers"] == 2, 5.0)
             with pytest.raises(TimeoutError):  # no controls on a watch page
                 viewers[0].widget("Controller case", timeout=2)
 

@@ -9,8 +9,9 @@ import os
 import signal
 import time
 
+from lab_client import wait_for
 from live_server import live_server
-from test_lab_proxy import closed, sessions, viser_client, wait_for
+from test_lab_proxy import closed, sessions, viser_client
 
 from footlab.server.app import create_app
 from footlab.server.labcluster import LabConfig
