@@ -18,14 +18,19 @@ ALL_FEET = "from footlab.sim.design import MAX_FEET, prepare; prepare(range(1, M
 subprocess.run([sys.executable, "-c", ALL_FEET], check=True)
 
 
-# pytest-xdist (addopts: two processes, --dist loadgroup): each file is one group, so its
-# module fixtures are made once; the files that need the machine to themselves, the browser
-# (software WebGL keeps a core busy), the fairness bars and the report's timings, share one
-# group and so run one after the other, never beside each other.
-MACHINE = {"test_lab_e2e.py", "test_lab_fairness.py", "test_reproduce.py"}
+# pytest-xdist (addopts: three processes, --dist loadgroup, groups handed out in collection
+# order): each file is one group, so its module fixtures are made once. The longest are
+# collected first, so that none of them starts last and finishes alone. The browser's file
+# (it mostly waits on the page, while software WebGL keeps a core busy) is the longest and
+# shares its process with the fairness bars, which run after it, once the other two
+# processes have most likely finished: their real-time factors want the cores to themselves.
+LONGEST_FIRST = ("test_lab_e2e.py", "test_lab_fairness.py", "test_reproduce.py", "test_deploy_nginx.py")
+TOGETHER = {"test_lab_e2e.py": "browser", "test_lab_fairness.py": "browser"}
 
 
 def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's order stays
     for item in items:
         name = item.path.name
-        item.add_marker(pytest.mark.xdist_group("machine" if name in MACHINE else name))
+        item.add_marker(pytest.mark.xdist_group(TOGETHER.get(name, name)))

@@ -228,9 +228,9 @@ def test_lab_in_a_real_browser(lab_app):
         thumb = control(page, "Right offset").locator('[role="slider"]')
         assert float(thumb.get_attribute("aria-valuenow")) == -0.5, "the paper's -0.5 N m by default"
         thumb.focus()
-        for _ in range(20):  # 20 steps of 0.05 N m: -0.5 -> +0.5
+        for _ in range(4):  # 4 steps of 0.05 N m: -0.5 -> -0.3 (each key press is a page round trip)
             thumb.press("ArrowRight")
-        got = poll(lambda: [s for s in sessions(base)["sessions"] if abs(s["offsets"][1] - 0.5) < 1e-6])
+        got = poll(lambda: [s for s in sessions(base)["sessions"] if abs(s["offsets"][1] + 0.3) < 1e-6])
         assert got, f"the page's offset did not reach the sim: {sessions(base)}"
         t0 = got[0]["sim_time"]
         assert poll(lambda: sessions(base)["sessions"][0]["sim_time"] > t0 + 0.5), "the sim must run on"
