@@ -79,6 +79,7 @@ class LabCluster:
         self.endpoints = list(endpoints)
         self.client = client
         self._cache: dict[int, tuple[float, dict | None]] = {}
+        self._asking: dict[int, asyncio.Task] = {}  # the status request in flight, per worker
         self._placing = asyncio.Lock()
 
     async def _status(self, ep: Endpoint) -> dict | None:
@@ -97,7 +98,15 @@ class LabCluster:
         now = time.monotonic()
         stale = [ep for ep in self.endpoints if now - self._cache.get(ep.index, (-1e9, None))[0] > max_age]
         if stale:
-            await asyncio.gather(*(self._status(ep) for ep in stale))
+            # One request per worker at a time, whoever asks: 200 page loads arriving together
+            # wait for the same answer instead of sending 200 (shielded: a waiter that goes
+            # away does not cancel it for the others).
+            for ep in stale:
+                if ep.index not in self._asking:
+                    task = asyncio.ensure_future(self._status(ep))
+                    task.add_done_callback(lambda _, i=ep.index: self._asking.pop(i, None))
+                    self._asking[ep.index] = task
+            await asyncio.gather(*(asyncio.shield(self._asking[ep.index]) for ep in stale))
         return [(ep, self._cache.get(ep.index, (0.0, None))[1]) for ep in self.endpoints]
 
     async def place(self) -> Placement:
