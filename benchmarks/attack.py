@@ -2,7 +2,7 @@
 
 Starts ``footlab serve`` (``--max-sessions 4``, its default workers unless told) in a fresh
 working directory and sends each input that once stalled, crashed or leaked, one after the
-other, while a thread asks ``/healthz`` every 50 ms. It prints, per input, what the server
+other, while a process of its own asks ``/healthz`` every 50 ms. It prints, per input, what the server
 answered and how long it took, then the totals the issue's goals are about: 5xx responses,
 ``/healthz`` latency (p50, p99, max) while the inputs ran, the growth of the server's log,
 files left in its working directory, the processes' resident memory and descriptors before
@@ -34,11 +34,11 @@ import websockets
 HEALTH_EVERY = 0.05  # s between two /healthz probes
 results: list[tuple[str, str, float]] = []  # (input, what the server did, seconds)
 fives: list[str] = []  # every 5xx seen
-PROBES: list[tuple[float, float]] = []  # (perf_counter at the answer, /healthz latency ms)
+PROBES: list[tuple[float, float]] = []  # (time.monotonic() at the answer, /healthz latency ms)
 
 
 def note(what: str, did: str, seconds: float) -> None:
-    now = time.perf_counter()
+    now = time.monotonic()
     during = [ms for t, ms in PROBES if now - seconds <= t <= now]
     worst = f"{max(during):6.0f}" if during else "     -"
     results.append((what, did, seconds))
@@ -55,25 +55,44 @@ def codes(rs: list[httpx.Response], what: str) -> str:
     return ", ".join(f"{n} x {c}" for c, n in sorted(got.items()))
 
 
+PROBE = """
+import sys, time, httpx
+base, every = sys.argv[1], float(sys.argv[2])
+with httpx.Client(base_url=base, timeout=10) as c:
+    while True:
+        t = time.monotonic()
+        try:
+            ok = c.get("/healthz").status_code == 200
+        except httpx.HTTPError:
+            ok = False
+        print(time.monotonic(), (time.monotonic() - t) if ok else 10.0, int(ok), flush=True)
+        time.sleep(every)
+"""
+
+
 class Health(threading.Thread):
-    """Asks /healthz every HEALTH_EVERY s; keeps each latency (a failure counts as 10 s)."""
+    """Asks /healthz every HEALTH_EVERY s from a process of its own (in this one, the GIL it
+    shares with the inputs' client would be part of the latency); keeps each latency (a
+    failure counts as 10 s)."""
 
     def __init__(self, base: str) -> None:
         super().__init__(daemon=True)
-        self.base, self.times, self.failures, self.stop = base, [], 0, threading.Event()
+        self.base, self.times, self.failures = base, [], 0
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", PROBE, base, str(HEALTH_EVERY)], stdout=subprocess.PIPE, text=True
+        )
 
     def run(self) -> None:
-        with httpx.Client(base_url=self.base, timeout=10) as c:
-            while not self.stop.is_set():
-                t = time.perf_counter()
-                try:
-                    ok = c.get("/healthz").status_code == 200
-                except httpx.HTTPError:
-                    ok = False
-                self.times.append(time.perf_counter() - t if ok else 10.0)
-                PROBES.append((time.perf_counter(), self.times[-1] * 1e3))
-                self.failures += not ok
-                self.stop.wait(HEALTH_EVERY)
+        for line in self.proc.stdout:
+            at, latency, ok = line.split()
+            self.times.append(float(latency))
+            PROBES.append((float(at), float(latency) * 1e3))
+            self.failures += ok == "0"
+
+    def finish(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(timeout=10)
+        self.join()
 
 
 def processes(base: str, api_pid: int) -> list[int]:
@@ -308,8 +327,7 @@ def main() -> int:
         print(f"footlab serve on {base} (cwd {work})\n")
         print(f"  {'input':<56} {'what the server did':<42} {'took':>8} {'/healthz max':>12}")
         asyncio.run(attacks(base, proto))
-        health.stop.set()
-        health.join()
+        health.finish()
         time.sleep(6)  # sessions closed, fds given back
         after = {p: (sessions.rss_mib(p), fds(p)) for p in processes(base, proc.pid) if p in before}
         ms = sorted(t * 1e3 for t in health.times)

@@ -17,8 +17,9 @@ per-repeat ratios.
 
 Also: POST /api/design/batch with 1000 per-item designs (each item its own request body:
 params, Q_diag, R_diag), the full answer and fields ["K"], against the loop over the same
-1000; the server's peak RSS above idle during the largest table request (Linux: VmHWM
-after resetting it through /proc/PID/clear_refs, where allowed; else sampled every 2 ms);
+1000; the server's peak RSS above idle during the largest table request (the largest of its
+processes', the API workers included; Linux: VmHWM after resetting it through
+/proc/PID/clear_refs, where allowed; else sampled every 2 ms);
 and a sample of the table's gains against the 40-digit reference of tests/mp_reference.py
 (relative, elementwise, goal <= 1e-8).
 
@@ -90,8 +91,22 @@ def kib(pid: int, key: str) -> int:
         return next(int(line.split()[1]) for line in f if line.startswith(key + ":"))
 
 
+def tree(pid: int) -> list[int]:
+    """``pid`` and its descendants: `footlab serve` answers REST in child processes (--api-workers)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        with contextlib.suppress(OSError):
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    todo += [int(c) for c in f.read().split()]
+    return out
+
+
 class Peak:
-    """The peak RSS of ``pid`` above its RSS at the start, over a ``with`` block (MiB)."""
+    """The largest peak RSS above its start of any process of the server's tree, over a ``with``
+    block (MiB): the request is answered by one of the API worker processes."""
 
     def __init__(self, pid: int | None):
         self.pid, self.mib, self.how = pid, float("nan"), "unknown (no server pid)"
@@ -99,31 +114,35 @@ class Peak:
     def __enter__(self):
         if self.pid is None:
             return self
-        self.idle = kib(self.pid, "VmRSS")
+        self.idle = {p: kib(p, "VmRSS") for p in tree(self.pid)}
         try:
-            with open(f"/proc/{self.pid}/clear_refs", "w") as f:
-                f.write("5")  # resets VmHWM to the current RSS
-            self.how = "VmHWM"
+            for p in self.idle:
+                with open(f"/proc/{p}/clear_refs", "w") as f:
+                    f.write("5")  # resets VmHWM to the current RSS
+            self.how = f"VmHWM of {len(self.idle)} processes"
         except OSError:
-            self.how, self.samples, self.stop = "sampled every 2 ms", [self.idle], threading.Event()
+            self.how = f"RSS of {len(self.idle)} processes sampled every 2 ms"
+            self.peaks, self.stop = dict(self.idle), threading.Event()
             self.thread = threading.Thread(target=self._sample, daemon=True)
             self.thread.start()
         return self
 
     def _sample(self):
         while not self.stop.wait(0.002):
-            self.samples.append(kib(self.pid, "VmRSS"))
+            for p in self.peaks:
+                with contextlib.suppress(OSError, StopIteration):
+                    self.peaks[p] = max(self.peaks[p], kib(p, "VmRSS"))
 
     def __exit__(self, *exc):
         if self.pid is None:
             return
-        if self.how == "VmHWM":
-            peak = kib(self.pid, "VmHWM")
+        if self.how.startswith("VmHWM"):
+            peaks = {p: kib(p, "VmHWM") for p in self.idle}
         else:
             self.stop.set()
             self.thread.join()
-            peak = max(self.samples)
-        self.mib = (peak - self.idle) / 1024
+            peaks = self.peaks
+        self.mib = max(peaks[p] - self.idle[p] for p in self.idle) / 1024
 
 
 def table_body(d, rows, fields=("K",)) -> dict:
