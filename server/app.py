@@ -238,7 +238,7 @@ def create_app(
         return JSONResponse({"detail": detail}, status_code=500)
 
     @app.get("/healthz", tags=["meta"])
-    def healthz() -> dict:
+    async def healthz() -> dict:  # on the event loop: a sync route would wait for a pool thread
         return {"status": "ok"}
 
     @app.get("/", include_in_schema=False)
