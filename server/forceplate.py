@@ -136,9 +136,16 @@ def _background(foot_length: float, foot_width: float, support: tuple, zoom: flo
             f'<text x="{cx:.0f}" y="{cy + clip_h / 2 + font + 2:.1f}" text-anchor="middle" fill="#777">{ends[1]}</text>'
         )
     scale = "soles true to scale" if zoom == 1 else f"soles ×{zoom:g} around the ankles"
+    caption = f"{scale}; ticks every 10 mm; forward is up"
+    # In large type the caption is wider than the drawing: squeezed to fit, not cut at both ends
+    # (an average glyph is ~0.56 of the font size wide).
+    fit = (
+        f' textLength="{WIDTH - 8}" lengthAdjust="spacingAndGlyphs"'
+        if len(caption) * 0.56 * font > WIDTH - 8
+        else ""
+    )
     p.append(
-        f'<text x="{WIDTH / 2:.0f}" y="{L.H - 6:.0f}" text-anchor="middle" fill="#777">'
-        f"{scale}; ticks every 10 mm; forward is up</text>"
+        f'<text x="{WIDTH / 2:.0f}" y="{L.H - 6:.0f}" text-anchor="middle" fill="#777"{fit}>{caption}</text>'
     )
     return "".join(p)
 

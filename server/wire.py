@@ -14,14 +14,18 @@ own setter queues, so an upgrade that changes them fails there, not in a browser
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable, Iterable
+import time
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
+import zstandard
 from viser import _messages as M
 from viser._gui_handles import GuiMarkdownHandle
 from viser._scene_handles import SceneNodeHandle
+from viser.infra import _infra
 from viser.infra._async_message_buffer import AsyncMessageBuffer
 
 
@@ -59,6 +63,75 @@ def _safe_buffer_init(self: AsyncMessageBuffer, *args: Any, **kwargs: Any) -> No
 
 
 AsyncMessageBuffer.__init__ = _safe_buffer_init  # type: ignore[method-assign]  # before any server is made
+
+# One encoding per window, whatever the number of viewers. viser's ``_message_producer``
+# serialises, msgpacks and zstd-compresses each window for each connection, though every
+# viewer of a watch that keeps up gets the same window of the same broadcast messages: at
+# 100 viewers that was most of a watch's cost. This producer is viser's, but the bytes of a
+# broadcast window are kept (for the last few windows, by the messages' identity) and sent
+# again to the next connection whose window holds the same messages.
+SHARED_WINDOWS = 8
+_viser_producer = _infra._message_producer
+
+
+def _encode(outgoing: Sequence[M.Message], zstd: zstandard.ZstdCompressor) -> bytes:
+    """A window on the wire, as viser's producer lays it out (see its docstring)."""
+    binary_buffers: list[memoryview] = []
+    serialized = tuple(message.as_serializable_dict(binary_buffers) for message in outgoing)
+    inner = msgspec.msgpack.encode(
+        {
+            "messages": serialized,
+            "timestampSec": time.perf_counter(),
+            "binaryBufferLengths": tuple(b.nbytes for b in binary_buffers),
+        }
+    )
+    compressed = zstd.compress(inner)
+    parts: list[bytes | memoryview] = [
+        len(inner).to_bytes(8, "little"),
+        len(compressed).to_bytes(8, "little"),
+        compressed,
+    ]
+    _infra._append_aligned_buffers(parts, binary_buffers, 16 + len(compressed))
+    return b"".join(parts)
+
+
+def window_bytes(
+    buffer: AsyncMessageBuffer, outgoing: Sequence[M.Message], zstd: zstandard.ZstdCompressor
+) -> bytes:
+    """``outgoing`` encoded, or the bytes already made for another connection's same window."""
+    if not buffer.persistent_messages:  # a client's own buffer has one reader
+        return _encode(outgoing, zstd)
+    kept: dict[tuple[int, ...], tuple[tuple[M.Message, ...], bytes]] = buffer.__dict__.setdefault(
+        "_footlab_windows", {}
+    )
+    key = tuple(map(id, outgoing))
+    hit = kept.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], outgoing)):  # not an id reused
+        return hit[1]
+    data = _encode(outgoing, zstd)
+    kept[key] = (tuple(outgoing), data)
+    if len(kept) > SHARED_WINDOWS:
+        del kept[next(iter(kept))]
+    return data
+
+
+async def _shared_producer(
+    websocket: Any, buffer: AsyncMessageBuffer, client_id: int, backlog_done_message: M.Message | None = None
+) -> None:
+    window_generator = buffer.window_generator(client_id, backlog_done_message=backlog_done_message)
+    zstd = zstandard.ZstdCompressor(level=1)
+    try:
+        while not buffer.done:
+            try:
+                outgoing = await window_generator.__anext__()
+            except StopAsyncIteration:
+                break
+            await websocket.send(window_bytes(buffer, outgoing, zstd))
+    finally:
+        await window_generator.aclose()  # as viser's: its cursor and flush waiter go now
+
+
+_infra._message_producer = _shared_producer
 
 _DTYPES = (np.float16, np.float32, np.float64)
 _POSE = {"position": M.SetPositionMessage, "wxyz": M.SetOrientationMessage}

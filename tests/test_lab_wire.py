@@ -156,3 +156,64 @@ def test_messages_pushed_from_threads_wake_the_loop_and_never_race_its_waiters()
     runner.join(5)
     loop.close()
     assert not errors, errors[:3]
+
+
+class Sent(Exception):
+    """Stops a producer after its first window."""
+
+
+class Socket:
+    """What a producer sends to one connection (its first window)."""
+
+    def __init__(self) -> None:
+        self.got: list[bytes] = []
+
+    async def send(self, data: bytes) -> None:
+        self.got.append(data)
+        raise Sent
+
+
+def decode(data: bytes) -> tuple[dict, bytes]:
+    """A window's msgpack part (less its timestamp) and its binary part, as viser's client reads it."""
+    import msgspec
+    import zstandard
+
+    n = int.from_bytes(data[8:16], "little")
+    inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(data[16 : 16 + n]))
+    inner.pop("timestampSec")
+    start = 16 + n + (8 - (16 + n) % 8) % 8  # the arrays start 8-byte aligned
+    return inner, data[start:]
+
+
+def test_a_broadcast_window_is_encoded_once_for_every_connection_as_viser_encodes_it():
+    import asyncio
+
+    from viser import _messages as M
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    async def first_window(producer, buffer, client_id: int) -> bytes:
+        sock = Socket()
+        with pytest.raises(Sent):
+            await producer(sock, buffer, client_id)
+        return sock.got[0]
+
+    async def go() -> None:
+        buffer = AsyncMessageBuffer(asyncio.get_running_loop(), persistent_messages=True)
+        buffer.push(M.SetPositionMessage("/body", (0.1, 0.2, 0.3)))
+        buffer.push(M.SetOrientationMessage("/body", (1.0, 0.0, 0.0, 0.0)))
+        points = np.arange(6, dtype=np.float32).reshape(1, 2, 3)  # an array: a binary buffer
+        buffer.push(M.SceneNodeUpdateMessage("/force", {"points": points}))
+        viser_way = await first_window(wire._viser_producer, buffer, 0)
+        a = await first_window(wire._shared_producer, buffer, 1)
+        b = await first_window(wire._shared_producer, buffer, 2)
+        assert a is b, "the second connection's same window is not encoded again"
+        assert decode(a) == decode(viser_way), "the shared window differs from viser's own"
+        assert len(decode(a)[0]["messages"]) == 3 and decode(a)[1], "three messages, one with an array"
+        own = AsyncMessageBuffer(asyncio.get_running_loop(), persistent_messages=False)
+        own.push(M.SetPositionMessage("/body", (0.1, 0.2, 0.3)))
+        assert (
+            decode(await first_window(wire._shared_producer, own, 3))[0]["messages"]
+            == (decode(a)[0]["messages"][:1])
+        ), "a client's own buffer is encoded as viser does"
+
+    asyncio.run(go())
