@@ -5,7 +5,8 @@ The first viewer of a session starts a ``Watch``: a viser server of its own on a
 port, holding the session's scene (``Scene``) and its read-only panels (``Readouts``) on
 ``server.scene`` and ``server.gui``, which viser broadcasts to every viewer connected to it.
 The session's ``LabView.render`` draws each frame once into it (no physics, no design work
-per viewer: viser serialises the frame for each viewer's socket, nothing more). It has no
+per viewer, and each window of messages is encoded once for all the viewers that keep up:
+``server.wire``). It has no
 controls: a viewer's GUI messages change nothing. The proxy reaches it at
 ``/lab/watch/<session id>`` after reserving a viewer's place (``Watches.reserve``); a worker
 holds at most ``max_viewers`` viewers over all its sessions. A watch with no viewer for

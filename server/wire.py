@@ -69,7 +69,9 @@ AsyncMessageBuffer.__init__ = _safe_buffer_init  # type: ignore[method-assign]  
 # viewer of a watch that keeps up gets the same window of the same broadcast messages: at
 # 100 viewers that was most of a watch's cost. This producer is viser's, but the bytes of a
 # broadcast window are kept (for the last few windows, by the messages' identity) and sent
-# again to the next connection whose window holds the same messages.
+# again to the next connection whose window holds the same messages. Its timestamp is then
+# that of its first encoding: viser's client paces playback by the differences between
+# windows' timestamps (still a frame's apart), and one sent late reads as late, as it is.
 SHARED_WINDOWS = 8
 _viser_producer = _infra._message_producer
 
