@@ -157,13 +157,17 @@ def test_the_first_request_starts_it_and_is_answered_at_once_202_then_200(served
 
 def test_while_it_runs_every_other_route_answers_promptly(served):
     # The stall this replaces: /healthz waited for the whole computation while the first
-    # /api/reproduce ran it on a request thread. Bounds here are generous (a shared 2-core
-    # machine); benchmarks/reproduce.py measures the latencies.
-    assert served["compute_s"] > 5, "the report must take long enough for the timing to mean something"
+    # /api/reproduce ran it on a request thread. A route that waits for it takes about as
+    # long as the computation; one that does not, a small part of it, however loaded the
+    # machine (the suite runs three processes beside the browser; in one CI run a /healthz
+    # took 2.5 s). benchmarks/reproduce.py measures the latencies.
+    compute = served["compute_s"]
+    assert compute > 5, "the report must take long enough for the timing to mean something"
+    bound = max(2.0, compute / 4)
     for path, ts in served["timings"].items():
         assert len(ts) > 10, f"{path} was asked only {len(ts)} times during the computation"
-        assert max(ts) < 2.0, f"{path} took {max(ts):.2f} s while the report was being made"
-    assert max(t for _, t in served["polls"]) < 2.0
+        assert max(ts) < bound, f"{path} took {max(ts):.2f} s of the report's {compute:.0f} s"
+    assert max(t for _, t in served["polls"]) < bound
 
 
 def test_a_fresh_server_serves_a_page_saying_the_report_is_being_made(served):
