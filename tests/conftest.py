@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from collections import Counter
 
 import pytest
 from hypothesis import settings
@@ -29,6 +30,10 @@ TOGETHER = {"test_lab_e2e.py": "browser", "test_lab_fairness.py": "browser"}
 
 
 def pytest_collection_modifyitems(config, items):
+    # pytest-xdist schedules by node id: of several items with one id, it runs one, silently.
+    dupes = sorted(i for i, n in Counter(item.nodeid for item in items).items() if n > 1)
+    if dupes:
+        raise pytest.UsageError(f"tests share a node id (pytest-xdist would run one of each): {dupes}")
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's order stays
     for item in items:

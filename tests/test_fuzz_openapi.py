@@ -10,7 +10,7 @@ import warnings
 
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
@@ -44,24 +44,41 @@ def report_being_made(tmp_path_factory):
     assert sorted(p.name for p in out.iterdir()) == [LOCK], "the fuzz started a report"
 
 
-@schema.parametrize()
-@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
-def test_openapi_fuzz(case):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        response = case.call()
-    assert response.status_code < 500, (
-        f"{case.method} {case.path}: {response.status_code} {response.text[:300]}"
-    )
-    # Not "positive data acceptance": the schema cannot say that Q must be 4 x 4 and PSD, so
-    # schema-valid bodies are often (rightly) a 422; those must be documented and well-formed.
-    case.validate_response(
-        response,
-        checks=[
-            not_a_server_error,
-            status_code_conformance,
-            content_type_conformance,
-            response_schema_conformance,
-        ],
-    )
-    assert app.state.unexpected_errors == 0
+# One test per operation, named after it. Not schemathesis' ``schema.parametrize()``: its
+# items share one node id, and pytest-xdist, which schedules by node id, ran one of them.
+OPERATIONS = {op.label: op for op in (r.ok() for r in schema.get_all_operations())}
+
+
+@pytest.mark.parametrize("label", sorted(OPERATIONS))
+def test_openapi_fuzz(label):
+    @given(case=OPERATIONS[label].as_strategy())
+    @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck))
+    def fuzz(case):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            response = case.call()
+        assert response.status_code < 500, (
+            f"{case.method} {case.path}: {response.status_code} {response.text[:300]}"
+        )
+        # Not "positive data acceptance": the schema cannot say that Q must be 4 x 4 and PSD, so
+        # schema-valid bodies are often (rightly) a 422; those must be documented and well-formed.
+        case.validate_response(
+            response,
+            checks=[
+                not_a_server_error,
+                status_code_conformance,
+                content_type_conformance,
+                response_schema_conformance,
+            ],
+        )
+        assert app.state.unexpected_errors == 0
+
+    fuzz()
+
+
+def test_every_operation_is_fuzzed():
+    paths = {
+        r.path for r in app.routes if getattr(r, "include_in_schema", False) and r.path.startswith("/api")
+    }
+    assert paths <= {op.path for op in OPERATIONS.values()}, paths
+    assert len(OPERATIONS) >= 8, sorted(OPERATIONS)
