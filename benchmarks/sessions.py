@@ -68,13 +68,18 @@ def get(url: str) -> dict:
         return json.load(r)
 
 
-def rss_mib(pid: int) -> float:
-    """Resident memory of a process, MiB (Linux /proc)."""
+def status_kib(pid: int, key: str) -> int:
+    """A kB field of a process's /proc status (Linux), e.g. VmRSS or VmHWM."""
     with open(f"/proc/{pid}/status") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    raise RuntimeError(f"no VmRSS for pid {pid}")
+            if line.startswith(key + ":"):
+                return int(line.split()[1])
+    raise RuntimeError(f"no {key} for pid {pid}")
+
+
+def rss_mib(pid: int) -> float:
+    """Resident memory of a process, MiB."""
+    return status_kib(pid, "VmRSS") / 1024
 
 
 def cpu_seconds(pid: int) -> float:

@@ -49,7 +49,7 @@ import httpx  # noqa: E402
 import numpy as np  # noqa: E402
 import orjson  # noqa: E402
 from design import random_designs  # noqa: E402  (benchmarks/design.py, before sessions drops this folder)
-from sessions import free_port  # noqa: E402
+from sessions import free_port, status_kib  # noqa: E402
 
 from footlab.sim.model import integrator_plant  # noqa: E402
 
@@ -86,11 +86,6 @@ def server(url: str | None):
         proc.wait(timeout=10)
 
 
-def kib(pid: int, key: str) -> int:
-    with open(f"/proc/{pid}/status") as f:
-        return next(int(line.split()[1]) for line in f if line.startswith(key + ":"))
-
-
 def tree(pid: int) -> list[int]:
     """``pid`` and its descendants: `footlab serve` answers REST in child processes (--api-workers)."""
     out, todo = [], [pid]
@@ -114,7 +109,7 @@ class Peak:
     def __enter__(self):
         if self.pid is None:
             return self
-        self.idle = {p: kib(p, "VmRSS") for p in tree(self.pid)}
+        self.idle = {p: status_kib(p, "VmRSS") for p in tree(self.pid)}
         try:
             for p in self.idle:
                 with open(f"/proc/{p}/clear_refs", "w") as f:
@@ -130,14 +125,14 @@ class Peak:
     def _sample(self):
         while not self.stop.wait(0.002):
             for p in self.peaks:
-                with contextlib.suppress(OSError, StopIteration):
-                    self.peaks[p] = max(self.peaks[p], kib(p, "VmRSS"))
+                with contextlib.suppress(OSError, RuntimeError):
+                    self.peaks[p] = max(self.peaks[p], status_kib(p, "VmRSS"))
 
     def __exit__(self, *exc):
         if self.pid is None:
             return
         if self.how.startswith("VmHWM"):
-            peaks = {p: kib(p, "VmHWM") for p in self.idle}
+            peaks = {p: status_kib(p, "VmHWM") for p in self.idle}
         else:
             self.stop.set()
             self.thread.join()

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lab_client import wait_for
 from live_server import live_server
 
 from footlab.server.app import create_app
@@ -61,16 +62,6 @@ pytestmark = [
 def sessions(base: str) -> dict:
     with urllib.request.urlopen(base + "/api/lab/sessions", timeout=5) as r:
         return json.load(r)
-
-
-def poll(fn, timeout: float = 15.0):
-    """fn() until it returns something truthy (then that), or the last value at timeout."""
-    end = time.monotonic() + timeout
-    while True:
-        v = fn()
-        if v or time.monotonic() > end:
-            return v
-        time.sleep(0.1)
 
 
 def control(page, label: str):
@@ -117,13 +108,13 @@ class Tab:
         self.page.goto(base + "/lab/")
         self.page.locator("canvas").first.wait_for(timeout=30_000)
         control(self.page, "Controller case")
-        self.view = poll(lambda: next((v for k, v in lab.views.items() if k not in before), None), 20)
+        self.view = wait_for(lambda: next((v for k, v in lab.views.items() if k not in before), None), 20)
         assert self.view is not None, "the page got no lab session"
         self.session = self.view.session
         # Headless chromium renders WebGL in software, and viser says so in a notification over
         # the canvas; a lecturer's browser has a GPU. Close it so the screenshots show the scene.
         close = self.page.locator(".mantine-Notification-root button")
-        if poll(lambda: close.count() > 0, 5):
+        if wait_for(lambda: close.count() > 0, 5):
             close.first.click()
 
     def camera(self) -> tuple[View, int, int]:
@@ -216,13 +207,13 @@ def test_lab_in_a_real_browser(lab_app):
         page.wait_for_url("**/lab/")
         page.locator("canvas").first.wait_for(timeout=30_000)
         case = control(page, "Controller case")
-        row = poll(lambda: sessions(base)["sessions"])
+        row = wait_for(lambda: sessions(base)["sessions"], 15.0)
         assert len(row) == 1 and row[0]["case"] == "coupled", row
         first = row[0]["id"]
 
         case.click()
         page.get_by_role("option", name="sum", exact=True).click()
-        got = poll(lambda: [s for s in sessions(base)["sessions"] if s["case"] == "sum"])
+        got = wait_for(lambda: [s for s in sessions(base)["sessions"] if s["case"] == "sum"], 15.0)
         assert got, f"the page's case change did not reach the session: {sessions(base)}"
 
         thumb = control(page, "Right offset").locator('[role="slider"]')
@@ -230,26 +221,28 @@ def test_lab_in_a_real_browser(lab_app):
         thumb.focus()
         for _ in range(4):  # 4 steps of 0.05 N m: -0.5 -> -0.3 (each key press is a page round trip)
             thumb.press("ArrowRight")
-        got = poll(lambda: [s for s in sessions(base)["sessions"] if abs(s["offsets"][1] + 0.3) < 1e-6])
+        got = wait_for(
+            lambda: [s for s in sessions(base)["sessions"] if abs(s["offsets"][1] + 0.3) < 1e-6], 15.0
+        )
         assert got, f"the page's offset did not reach the sim: {sessions(base)}"
         t0 = got[0]["sim_time"]
-        assert poll(lambda: sessions(base)["sessions"][0]["sim_time"] > t0 + 0.5), "the sim must run on"
+        assert wait_for(lambda: sessions(base)["sessions"][0]["sim_time"] > t0 + 0.5, 15.0), (
+            "the sim must run on"
+        )
 
         other = ctx.new_page()
         other.goto(base + "/lab/")
         control(other, "Controller case")
-        rows = poll(lambda: len(sessions(base)["sessions"]) == 2 and sessions(base)["sessions"])
+        rows = wait_for(lambda: len(sessions(base)["sessions"]) == 2 and sessions(base)["sessions"], 15.0)
         assert rows, "a second tab must get a second session"
         second = next(s for s in rows if s["id"] != first)
         assert second["case"] == "coupled" and second["offsets"] == [0.0, -0.5]
         assert next(s for s in rows if s["id"] == first)["case"] == "sum"
         other.close()
-        assert poll(lambda: len(sessions(base)["sessions"]) == 1, timeout=5.0), (
-            "a closed tab frees its session"
-        )
+        assert wait_for(lambda: len(sessions(base)["sessions"]) == 1, 5.0), "a closed tab frees its session"
     finally:
         page.close()
-        poll(lambda: not sessions(base)["sessions"], 5)
+        wait_for(lambda: not sessions(base)["sessions"], 5)
 
 
 def test_a_watch_link_follows_the_session_read_only(lab_app):
@@ -263,7 +256,7 @@ def test_a_watch_link_follows_the_session_read_only(lab_app):
         page.set_viewport_size({"width": 1366, "height": 768})
         page.goto(base + "/lab/")
         case = control(page, "Controller case")
-        row = poll(lambda: sessions(base)["sessions"])
+        row = wait_for(lambda: sessions(base)["sessions"], 15.0)
         assert len(row) == 1, row
         page.get_by_role("tab", name="Display").click()  # the page shows its own watch link
         link = page.locator(f'a[href$="{row[0]["watch_url"]}"]')
@@ -274,7 +267,7 @@ def test_a_watch_link_follows_the_session_read_only(lab_app):
         watcher.locator("canvas").first.wait_for(timeout=30_000)
         status = watcher.get_by_text(re.compile(r"case\s+4 coupled"))
         status.first.wait_for(timeout=30_000)
-        assert poll(lambda: sessions(base)["sessions"][0]["viewers"] == 1), sessions(base)
+        assert wait_for(lambda: sessions(base)["sessions"][0]["viewers"] == 1, 15.0), sessions(base)
         assert watcher.locator('label:has-text("Controller case")').count() == 0, (
             "a watch page has no controls"
         )
@@ -283,14 +276,14 @@ def test_a_watch_link_follows_the_session_read_only(lab_app):
         page.get_by_role("option", name="difference", exact=True).click()
         watcher.get_by_text(re.compile(r"case\s+2 difference")).first.wait_for(timeout=15_000)
         close = watcher.locator(".mantine-Notification-root button")  # software WebGL's notice
-        if poll(lambda: close.count() > 0, 5):
+        if wait_for(lambda: close.count() > 0, 5):
             close.first.click()
         ARTIFACTS.mkdir(exist_ok=True)
         watcher.screenshot(path=str(ARTIFACTS / "lab-1920-watch.png"))
     finally:
         watcher.close()
         page.close()
-        poll(lambda: not sessions(base)["sessions"], 5)
+        wait_for(lambda: not sessions(base)["sessions"], 5)
 
 
 def test_views_and_cases_at_a_projectors_resolutions(lab_app):
@@ -305,7 +298,9 @@ def test_views_and_cases_at_a_projectors_resolutions(lab_app):
         for size in SIZES:
             tab.size = size
             tab.page.set_viewport_size({"width": size[0], "height": size[1]})
-            assert poll(lambda: tab.framed() and tab.camera()[1:] == tuple(tab.view.panels._canvas), 15), size
+            assert wait_for(
+                lambda: tab.framed() and tab.camera()[1:] == tuple(tab.view.panels._canvas), 15
+            ), size
             tab.page.get_by_role("tab", name="Lab").click()
             s.setup("coupled", (0.0, -0.5))
             time.sleep(1.5)
@@ -314,7 +309,7 @@ def test_views_and_cases_at_a_projectors_resolutions(lab_app):
             for case, seconds in (("sum", 8.0), ("difference", 8.0), ("independent", None), ("coupled", 8.0)):
                 control(tab.page, "Controller case").click()
                 tab.page.get_by_role("option", name=case, exact=True).click()
-                assert poll(lambda case=case: s.case == case, 5), case
+                assert wait_for(lambda case=case: s.case == case, 5), case
                 # The picture is of a state, not of a pace: the paused session is stepped
                 # (as Step does, a plot sample each) to it, not waited for in real time.
                 s.reset()
@@ -351,7 +346,7 @@ def in_view(tab: Tab) -> None:
     for name in ("Lab", "Gains", "Tour", "Display", "Export"):
         tab.page.get_by_role("tab", name=name).click()
         time.sleep(0.3)
-        top = poll(lambda: (t := tab.page.evaluate(TOP)) and all(t.values()) and t, 5)  # read in one go
+        top = wait_for(lambda: (t := tab.page.evaluate(TOP)) and all(t.values()) and t, 5)  # read in one go
         for what, span in top.items():
             assert span and span[0] >= 0 and span[1] <= tab.size[1], (
                 f"{tab.size} {name} tab: {what} at {span}"
@@ -394,10 +389,10 @@ def test_each_lesson_sets_up_its_experiment_and_the_promise_shows(tab1366):
     try:
         page.get_by_role("tab", name="Tour").click()
         for i, les in enumerate(LESSONS):
-            assert poll(lambda les=les: page.get_by_text(les["title"]).count() > 0, 5), les["title"]
+            assert wait_for(lambda les=les: page.get_by_text(les["title"]).count() > 0, 5), les["title"]
             page.get_by_role("button", name="Set up this experiment").click()
             st = les["setup"]
-            assert poll(lambda st=st: s.case == st["case"] and s.offsets == tuple(st["offsets"]), 5), (
+            assert wait_for(lambda st=st: s.case == st["case"] and s.offsets == tuple(st["offsets"]), 5), (
                 i,
                 s.case,
             )
@@ -415,7 +410,7 @@ def test_each_lesson_sets_up_its_experiment_and_the_promise_shows(tab1366):
                 settled = s.sim.t >= t0 + AFTER.get(i, 0.0)
                 return (settled and bool(promise(text(), s))) or s.sim.t > t0 + WITHIN[i] + 1.0
 
-            assert poll(kept, 30) and promise(text(), s), (
+            assert wait_for(kept, 30) and promise(text(), s), (
                 f"lesson {i + 1}: {text()!r} at t = {s.sim.t - t0:.1f} s"
             )
             assert s.sim.t <= t0 + WITHIN[i] + 1.0, f"lesson {i + 1}'s promise took {s.sim.t - t0:.1f} s"
@@ -433,14 +428,14 @@ def test_arrow_keys_on_a_slider_move_the_slider_not_the_camera(tab1366):
     page.get_by_role("tab", name="Lab").click()
     tab.view.panels.set_view("Whole body")
     try:
-        assert poll(tab.framed, 15)
+        assert wait_for(tab.framed, 15)
         before = np.array(tab.camera()[0].position)
         thumb = control(page, "Push size").locator('[role="slider"]')
         start = float(thumb.get_attribute("aria-valuenow"))
         thumb.focus()
         for _ in range(4):
             thumb.press("ArrowRight")
-        assert poll(lambda: float(thumb.get_attribute("aria-valuenow")) == start + 4, 5), "4 steps of 1 N"
+        assert wait_for(lambda: float(thumb.get_attribute("aria-valuenow")) == start + 4, 5), "4 steps of 1 N"
         time.sleep(0.8)
         assert np.allclose(tab.camera()[0].position, before, atol=1e-3), "the arrows turned the camera"
         # The same keys on the page (nothing focused) still turn the camera: the check can fail.
@@ -448,7 +443,7 @@ def test_arrow_keys_on_a_slider_move_the_slider_not_the_camera(tab1366):
         page.keyboard.down("ArrowRight")
         time.sleep(0.4)
         page.keyboard.up("ArrowRight")
-        assert poll(lambda: not np.allclose(tab.camera()[0].position, before, atol=1e-2), 5), (
+        assert wait_for(lambda: not np.allclose(tab.camera()[0].position, before, atol=1e-2), 5), (
             "keys on the page move the view"
         )
     finally:
