@@ -26,12 +26,20 @@ robot is put back in quiet stance ``reset_delay`` later.
 The per-step Python work is kept to a few float operations: the control law uses
 precomputed indices into numpy views of mjData, and each step's sensordata row is copied
 into a buffer; CoPs, states and events are computed from that buffer with numpy afterwards.
+The two MuJoCo calls of a step go straight to libmujoco through ctypes (``c_steps``), which
+keeps the GIL: the bindings release and take it back on every call, and in a lab worker each
+release hands the GIL to viser's thread, so a step that costs a few microseconds alone waited
+for the switch interval (see the README's lab capacity).
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
+import glob
 import math
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -58,6 +66,40 @@ LOW_FRACTION = 0.5  # fallen if the body's CoM drops below this fraction of its 
 MAX_STEPS = 600_000  # longest run (10 min at 1 kHz)
 CHUNK = 8192  # steps per inner loop call (bounds the buffers)
 MAX_EVENTS = 10_000  # a live sim keeps the latest events only
+
+
+@functools.cache
+def _libmujoco():
+    """libmujoco as a ``ctypes.PyDLL`` (its calls keep the GIL), or None where the wheel
+    lays it out otherwise."""
+    import mujoco
+
+    found = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")))
+    if not found:
+        return None
+    lib = ctypes.PyDLL(found[0])
+    for name in ("mj_step1", "mj_step2"):
+        f = getattr(lib, name)
+        f.argtypes, f.restype = [ctypes.c_void_p, ctypes.c_void_p], None
+    return lib
+
+
+def c_steps(model, data) -> tuple[Callable[[], None], Callable[[], None]]:
+    """``mj_step1(model, data)`` and ``mj_step2(model, data)`` as calls of no argument.
+
+    Through ctypes, not the bindings: the same C functions, without the bindings' GIL release
+    (and ~3 µs less per step). The bindings would also turn an ``mju_error`` into a Python
+    exception where ctypes cannot; mj_step's only one is its arena running out, and this
+    model's contacts use ~0.2 % of it at most (``tests/test_mujoco.py``)."""
+    lib = _libmujoco()
+    if lib is None or not hasattr(data, "_address"):
+        import mujoco
+
+        return functools.partial(mujoco.mj_step1, model, data), functools.partial(mujoco.mj_step2, model, data)
+    return (
+        functools.partial(lib.mj_step1, model._address, data._address),
+        functools.partial(lib.mj_step2, model._address, data._address),
+    )
 
 
 @dataclass(frozen=True)
@@ -129,6 +171,7 @@ class BipedSim:
         self.params = params or BipedParams()
         self.model = build(self.params)
         self.data = mujoco.MjData(self.model)
+        self._steps_c = c_steps(self.model, self.data)
         m = self.model
         self.ts = float(m.opt.timestep)
         self.auto_reset = bool(auto_reset)
@@ -335,8 +378,8 @@ class BipedSim:
         """Run len(rec) control steps, writing each step's sensordata, integrators and a
         fallen flag into ``rec``; then derive contact events from it. ``force``: the push
         force (N) on each of these steps, applied where it changes (``run``'s schedule)."""
-        mj, m, d = self._mj, self.model, self.data
-        step1, step2 = mj.mj_step1, mj.mj_step2
+        d = self.data
+        step1, step2 = self._steps_c
         sd, ctrl = d.sensordata, d.ctrl
         item = sd.item  # Python floats: arithmetic on numpy scalars costs several times more
         ns = self._ns
@@ -369,7 +412,7 @@ class BipedSim:
                 self._apply_push(f_now)
             if ramping:
                 ramping = self._ramp_support(s)
-            step1(m, d)
+            step1()
             if fallen_at < 0:
                 th = atan2(item(izx), item(izz))
                 thd = item(iwy)
@@ -384,7 +427,7 @@ class BipedSim:
                 else:
                     ctrl[0] = ctrl[1] = 0.0
                     aL = math.nan
-            step2(m, d)
+            step2()
             rec[i, :ns] = sd
             if fallen_at < 0:
                 keep((aL, aR, 0.0))

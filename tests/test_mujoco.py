@@ -4,6 +4,7 @@ Sarcos Primus."""
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 
@@ -275,6 +276,46 @@ def test_a_big_push_is_a_fall_and_the_sim_resets_itself():
     reset = next(e for e in sim.events if e["kind"] == "reset")
     assert reset["t"] == pytest.approx(fall["t"] + 0.3, abs=2e-3) and sim.fall_reason == "tilt"
     assert abs(sim.state()["theta"]) < 0.01 and not sim.sensors().fallen, "standing again after the reset"
+
+
+def test_the_ctypes_steps_are_the_bindings_steps_bit_for_bit():
+    """``c_steps`` calls the same C functions as ``mujoco.mj_step1/2``: a run through a fall,
+    a reset and a raised support is identical either way."""
+    runs = []
+    for bindings in (False, True):
+        sim = BipedSim(P, COUPLED, reset_delay=0.3)
+        assert sim._steps_c[0].func is not mujoco.mj_step1, "the sim steps through ctypes"
+        if bindings:
+            sim._steps_c = (
+                functools.partial(mujoco.mj_step1, sim.model, sim.data),
+                functools.partial(mujoco.mj_step2, sim.model, sim.data),
+            )
+        rows = []
+        sim.step(100)
+        sim.push(300.0, 0.2)  # topples it: a fall, then a reset
+        for _ in range(25):
+            sim.step(100)
+            rows.append(sim._last.copy())
+        sim.set_scenario(Scenario("raised_support", foot="left"))
+        for _ in range(10):
+            sim.step(100)
+            rows.append(sim._last.copy())
+        runs.append((np.array(rows), [e["kind"] for e in sim.events]))
+    (a, ev_a), (b, ev_b) = runs
+    assert "fall" in ev_a and "reset" in ev_a and ev_a == ev_b
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("scenario", [None, *[Scenario(k, foot="left") for k in ("raised_support", "short_foot")]])
+def test_the_contacts_use_a_small_part_of_mujocos_arena(scenario, designs):
+    """Why ``c_steps`` may skip the bindings' error handling: mj_step's one error is its arena
+    running out, and the worst contacts (a raised support, a fall on a shove) stay far from it."""
+    sim = BipedSim(P, designs["independent"], scenario=scenario, reset_delay=0.2)
+    for i in range(20):
+        sim.push(200.0 if i % 2 else -200.0, 0.2)
+        sim.step(400)
+    assert "fall" in [e["kind"] for e in sim.events]
+    assert sim.data.maxuse_arena < 0.01 * sim.model.narena, (sim.data.maxuse_arena, sim.model.narena)
 
 
 def test_a_non_finite_state_is_a_fall_not_a_crash():
