@@ -41,6 +41,7 @@ import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -69,7 +70,7 @@ MAX_EVENTS = 10_000  # a live sim keeps the latest events only
 
 
 @functools.cache
-def _libmujoco():
+def _libmujoco() -> ctypes.PyDLL | None:
     """libmujoco as a ``ctypes.PyDLL`` (its calls keep the GIL), or None where the wheel
     lays it out otherwise."""
     import mujoco
@@ -84,22 +85,21 @@ def _libmujoco():
     return lib
 
 
-def c_steps(model, data) -> tuple[Callable[[], None], Callable[[], None]]:
+def c_steps(model: Any, data: Any) -> tuple[Callable[[], None], Callable[[], None]]:
     """``mj_step1(model, data)`` and ``mj_step2(model, data)`` as calls of no argument.
 
     Through ctypes, not the bindings: the same C functions, without the bindings' GIL release
     (and ~3 µs less per step). The bindings would also turn an ``mju_error`` into a Python
     exception where ctypes cannot; mj_step's only one is its arena running out, and this
     model's contacts use ~0.2 % of it at most (``tests/test_mujoco.py``)."""
-    lib = _libmujoco()
+    lib: Any = _libmujoco()
     if lib is None or not hasattr(data, "_address"):
-        import mujoco
+        import mujoco  # the bindings, which take the objects themselves
 
-        return functools.partial(mujoco.mj_step1, model, data), functools.partial(mujoco.mj_step2, model, data)
-    return (
-        functools.partial(lib.mj_step1, model._address, data._address),
-        functools.partial(lib.mj_step2, model._address, data._address),
-    )
+        lib = mujoco
+    else:
+        model, data = model._address, data._address
+    return functools.partial(lib.mj_step1, model, data), functools.partial(lib.mj_step2, model, data)
 
 
 @dataclass(frozen=True)

@@ -306,7 +306,9 @@ def test_the_ctypes_steps_are_the_bindings_steps_bit_for_bit():
     np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize("scenario", [None, *[Scenario(k, foot="left") for k in ("raised_support", "short_foot")]])
+@pytest.mark.parametrize(
+    "scenario", [None, *[Scenario(k, foot="left") for k in ("raised_support", "short_foot")]]
+)
 def test_the_contacts_use_a_small_part_of_mujocos_arena(scenario, designs):
     """Why ``c_steps`` may skip the bindings' error handling: mj_step's one error is its arena
     running out, and the worst contacts (a raised support, a fall on a shove) stay far from it."""
