@@ -266,6 +266,9 @@ def main(argv: list[str] | None = None) -> int:
     from footlab.sim.design import prepare
 
     prepare([2])  # the designer's kernels, from numba's disk cache (the supervisor built them)
+    from footlab.sim.mujoco_sim import BipedSim
+
+    BipedSim(controller=[[0.0] * 4] * 2).step(1)  # compiles its standing steps before a student waits
     node = LabNode(config)
     # A switch every 1 ms instead of 5: the scheduler thread gets the GIL back quickly when
     # viser's event loop or a GUI action holds it, so the physics keeps its beat.

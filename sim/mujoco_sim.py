@@ -26,22 +26,15 @@ robot is put back in quiet stance ``reset_delay`` later.
 The per-step Python work is kept to a few float operations: the control law uses
 precomputed indices into numpy views of mjData, and each step's sensordata row is copied
 into a buffer; CoPs, states and events are computed from that buffer with numpy afterwards.
-The two MuJoCo calls of a step go straight to libmujoco through ctypes (``c_steps``), which
-keeps the GIL: the bindings release and take it back on every call, and in a lab worker each
-release hands the GIL to viser's thread, so a step that costs a few microseconds alone waited
-for the switch interval (see the README's lab capacity).
+A standing biped's steps run compiled, without the GIL, and the others call libmujoco
+through ctypes (``sim.mujoco_kernel`` says why: a lab worker's other threads).
 """
 
 from __future__ import annotations
 
-import ctypes
-import functools
-import glob
 import math
-import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -59,6 +52,7 @@ from footlab.sim.contact import AIR, CONTACT_STATES, HEEL, TOE, contact_code
 from footlab.sim.disturbances import DEFAULT_OFFSETS, Noise, Push, Scenario, check_pushes, push_forces
 from footlab.sim.disturbances import SCENARIOS as SCENARIOS  # re-exported: server/gui.py reads it here
 from footlab.sim.metrics import Event, Run, joint_cop
+from footlab.sim.mujoco_kernel import BLOWN, c_steps, kernel, time_view
 from footlab.sim.params import BalanceParams
 
 _ENTER_EVENT = {HEEL: "toe_lift", TOE: "heel_lift", AIR: "airborne"}  # on the heel only: the toe lifted
@@ -67,39 +61,6 @@ LOW_FRACTION = 0.5  # fallen if the body's CoM drops below this fraction of its 
 MAX_STEPS = 600_000  # longest run (10 min at 1 kHz)
 CHUNK = 8192  # steps per inner loop call (bounds the buffers)
 MAX_EVENTS = 10_000  # a live sim keeps the latest events only
-
-
-@functools.cache
-def _libmujoco() -> ctypes.PyDLL | None:
-    """libmujoco as a ``ctypes.PyDLL`` (its calls keep the GIL), or None where the wheel
-    lays it out otherwise."""
-    import mujoco
-
-    found = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")))
-    if not found:
-        return None
-    lib = ctypes.PyDLL(found[0])
-    for name in ("mj_step1", "mj_step2"):
-        f = getattr(lib, name)
-        f.argtypes, f.restype = [ctypes.c_void_p, ctypes.c_void_p], None
-    return lib
-
-
-def c_steps(model: Any, data: Any) -> tuple[Callable[[], None], Callable[[], None]]:
-    """``mj_step1(model, data)`` and ``mj_step2(model, data)`` as calls of no argument.
-
-    Through ctypes, not the bindings: the same C functions, without the bindings' GIL release
-    (and ~3 µs less per step). The bindings would also turn an ``mju_error`` into a Python
-    exception where ctypes cannot; mj_step's only one is its arena running out, and this
-    model's contacts use ~0.2 % of it at most (``tests/test_mujoco.py``)."""
-    lib: Any = _libmujoco()
-    if lib is None or not hasattr(data, "_address"):
-        import mujoco  # the bindings, which take the objects themselves
-
-        lib = mujoco
-    else:
-        model, data = model._address, data._address
-    return functools.partial(lib.mj_step1, model, data), functools.partial(lib.mj_step2, model, data)
 
 
 @dataclass(frozen=True)
@@ -172,6 +133,8 @@ class BipedSim:
         self.model = build(self.params)
         self.data = mujoco.MjData(self.model)
         self._steps_c = c_steps(self.model, self.data)
+        self._time = time_view(self.data)
+        self._stand = kernel() if self._time is not None else None
         m = self.model
         self.ts = float(m.opt.timestep)
         self.auto_reset = bool(auto_reset)
@@ -403,7 +366,18 @@ class BipedSim:
         extra: list[tuple[float, float, float]] = []  # (aL, aR, fallen) per step, into rec below
         keep = extra.append
         f_now = self._scheduled_force
-        for i in range(n):
+        i0 = 0  # the steps before i0 ran compiled
+        if self._stand is not None and fallen_at < 0 and noise is None and force is None and not ramping:
+            end = push_until - base if base <= push_until < base + n else n
+            if end > 0:
+                i0, aL, aR, fell = self._stand(
+                    self.model._address, d._address, sd, ctrl, self._time, rec, 0, end, base,
+                    np.array(self._k), np.array((dL, dR)), np.array((aL, aR)), ts, cos_fall, low_z,
+                    np.array((izx, izz, iwy, icom, itL, itR)),
+                )  # fmt: skip
+                if fell:
+                    fallen_at = self._fell(base + i0 - 1, fell == BLOWN, aL + aR, reset_steps)
+        for i in range(i0, n):
             s = base + i
             if s == push_until:
                 self._clear_push()
@@ -445,16 +419,7 @@ class BipedSim:
                     or item(icom) < low_z
                     or not (aL - aL == 0.0 and aR - aR == 0.0)
                 ):
-                    fallen_at = s
-                    ctrl[0] = ctrl[1] = 0.0  # fallen: the motors go limp
-                    self.fall_reason = (
-                        "non-finite state"
-                        if blown or not math.isfinite(aL + aR)
-                        else ("tilt" if sd[izz] < cos_fall else "body too low")
-                    )
-                    self.events.append({"t": float((s + 1) * ts), "kind": "fall", "foot": None})
-                    if blown:
-                        fallen_at = s - reset_steps  # the state is gone already: reset now
+                    fallen_at = self._fell(s, blown, aL + aR, reset_steps)
             else:
                 keep((aL, aR, 1.0))
                 if self.auto_reset and s - fallen_at >= reset_steps:
@@ -463,7 +428,8 @@ class BipedSim:
                     aL = aR = 0.0
                     fallen_at = -1
                     push_until = -1
-        rec[:, ns:] = extra
+        if i0 < n:
+            rec[i0:, ns:] = extra
         self._scheduled_force = f_now
         self._a = [aL, aR]
         self._fallen_at = fallen_at
@@ -472,6 +438,19 @@ class BipedSim:
         self._contact_events(rec, base)
         if len(self.events) > MAX_EVENTS:
             del self.events[:-MAX_EVENTS]
+
+    def _fell(self, s: int, blown: bool, a_sum: float, reset_steps: int) -> int:
+        """The biped fell on step s: motors limp, the reason, the event; returns the step
+        the fall counts from (earlier when the state blew up: reset at once)."""
+        ctrl, sd = self.data.ctrl, self.data.sensordata
+        ctrl[0] = ctrl[1] = 0.0  # fallen: the motors go limp
+        self.fall_reason = (
+            "non-finite state"
+            if blown or not math.isfinite(a_sum)
+            else ("tilt" if sd[self._i_zz] < self._cos_fall else "body too low")
+        )
+        self.events.append({"t": float((s + 1) * self.ts), "kind": "fall", "foot": None})
+        return s - reset_steps if blown else s  # the state is gone already: reset now
 
     def _ramp_support(self, s: int) -> bool:
         """Move a rising support to its height at step s; False once it is there."""

@@ -278,14 +278,20 @@ def test_a_big_push_is_a_fall_and_the_sim_resets_itself():
     assert abs(sim.state()["theta"]) < 0.01 and not sim.sensors().fallen, "standing again after the reset"
 
 
-def test_the_ctypes_steps_are_the_bindings_steps_bit_for_bit():
-    """``c_steps`` calls the same C functions as ``mujoco.mj_step1/2``: a run through a fall,
-    a reset and a raised support is identical either way."""
+@pytest.mark.parametrize("gain", ["coupled", "diverging"])
+def test_the_compiled_steps_are_the_python_loop_bit_for_bit(gain, designs):
+    """``sim.mujoco_kernel``: the compiled standing steps, the Python loop through ctypes and
+    the Python loop through the bindings give the same records, to the bit, through a shove
+    and its fall, the reset, a raised support (a ramp: the Python loop) and a diverging gain
+    (MuJoCo's own reset of a blown-up state)."""
+    K = COUPLED if gain == "coupled" else -50 * np.asarray(designs["coupled"])
     runs = []
-    for bindings in (False, True):
-        sim = BipedSim(P, COUPLED, reset_delay=0.3)
-        assert sim._steps_c[0].func is not mujoco.mj_step1, "the sim steps through ctypes"
-        if bindings:
+    for path in ("compiled", "ctypes", "bindings"):
+        sim = BipedSim(P, K, reset_delay=0.3)
+        assert sim._stand is not None, "this platform runs the compiled steps"
+        if path != "compiled":
+            sim._stand = None
+        if path == "bindings":
             sim._steps_c = (
                 functools.partial(mujoco.mj_step1, sim.model, sim.data),
                 functools.partial(mujoco.mj_step2, sim.model, sim.data),
@@ -293,17 +299,18 @@ def test_the_ctypes_steps_are_the_bindings_steps_bit_for_bit():
         rows = []
         sim.step(100)
         sim.push(300.0, 0.2)  # topples it: a fall, then a reset
-        for _ in range(25):
-            sim.step(100)
+        for i in range(36):
+            if i == 26:
+                sim.set_scenario(Scenario("raised_support", foot="left"))
+            sim.step(97)
             rows.append(sim._last.copy())
-        sim.set_scenario(Scenario("raised_support", foot="left"))
-        for _ in range(10):
-            sim.step(100)
-            rows.append(sim._last.copy())
-        runs.append((np.array(rows), [e["kind"] for e in sim.events]))
-    (a, ev_a), (b, ev_b) = runs
-    assert "fall" in ev_a and "reset" in ev_a and ev_a == ev_b
-    np.testing.assert_array_equal(a, b)
+        runs.append((np.array(rows), [(e["kind"], e["t"]) for e in sim.events], sim.fall_reason))
+    (a, ev, why), *others = runs
+    kinds = [k for k, _ in ev]
+    assert "fall" in kinds and "reset" in kinds, kinds
+    for b, ev_b, why_b in others:
+        assert ev_b == ev and why_b == why
+        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize(
