@@ -43,7 +43,8 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirna
 
 import msgspec  # noqa: E402
 import websockets  # noqa: E402
-import zstandard  # noqa: E402
+
+from footlab.server.wire import window_messages  # noqa: E402
 
 HELLO = msgspec.msgpack.encode(
     {
@@ -89,14 +90,6 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def decode(frame: bytes) -> list[dict]:
-    """The messages of one viser frame (two lengths, zstd-compressed msgpack, raw buffers)."""
-    size, packed = (int.from_bytes(frame[i : i + 8], "little") for i in (0, 8))
-    return msgspec.msgpack.decode(
-        zstandard.ZstdDecompressor().decompress(frame[16 : 16 + packed], max_output_size=size)
-    )["messages"]
-
-
 class Client:
     """One headless browser tab: counts what it receives; ``case`` set as a browser would;
     ``every``: buttons it clicks periodically (label -> s), e.g. *Push forward* so the biped
@@ -138,7 +131,7 @@ class Client:
             self.messages += 1
             self.bytes += len(m)
             if (not self.case_set or len(self._buttons) < len(self.every)) and isinstance(m, bytes):
-                for msg in decode(m):
+                for msg in window_messages(m):
                     label = (msg.get("props") or {}).get("label")
                     if msg.get("type") == "GuiButtonMessage" and label in self.every:
                         self._buttons[label] = msg["uuid"]

@@ -33,7 +33,7 @@ from footlab.sim.lqr import cores
 
 # What one lab worker (one core) holds in real time with room to spare: benchmarks/sessions.py
 # measures it (README, "Lab capacity"); --max-sessions defaults to this many per lab worker.
-SESSIONS_PER_WORKER = 12
+SESSIONS_PER_WORKER = 20
 
 CHUNK = 500  # designs per vectorised call in a batch; also the progress-bar step
 

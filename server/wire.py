@@ -97,6 +97,15 @@ def _encode(outgoing: Sequence[M.Message], zstd: zstandard.ZstdCompressor) -> by
     return b"".join(parts)
 
 
+def window_messages(frame: bytes) -> list[dict]:
+    """The messages of one window as a client reads them (``_encode``'s layout: two lengths,
+    the zstd-compressed msgpack, the raw buffers): what the tests' and benchmarks' headless
+    tabs decode."""
+    size, packed = (int.from_bytes(frame[i : i + 8], "little") for i in (0, 8))
+    inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + packed], max_output_size=size)
+    return msgspec.msgpack.decode(inner)["messages"]  # type: ignore[no-any-return]
+
+
 def window_bytes(
     buffer: AsyncMessageBuffer, outgoing: Sequence[M.Message], zstd: zstandard.ZstdCompressor
 ) -> bytes:

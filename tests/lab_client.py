@@ -11,8 +11,9 @@ import time
 
 import msgspec
 import viser
-import zstandard
 from websockets.sync.client import connect
+
+from footlab.server.wire import window_messages
 
 HELLO = {
     "type": "ViewerCameraMessage",
@@ -44,14 +45,6 @@ def wait_for(pred, timeout: float = 10.0, step: float = 0.05):
     return pred()
 
 
-def decode(frame: bytes) -> list[dict]:
-    """The messages of one server frame: [8 B size][8 B compressed size][zstd msgpack][buffers]."""
-    size = int.from_bytes(frame[:8], "little")
-    csize = int.from_bytes(frame[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + csize], max_output_size=size)
-    return msgspec.msgpack.decode(inner)["messages"]
-
-
 class LabClient:
     """One headless tab on the lab's viser server at ``port``, in the place ``token`` reserved
     (``registry.reserve()``: what the app's proxy does before it opens a browser's socket), or
@@ -74,7 +67,7 @@ class LabClient:
         try:
             for frame in self.ws:
                 if isinstance(frame, bytes):
-                    msgs = decode(frame)
+                    msgs = window_messages(frame)
                     with self._lock:
                         self.messages.extend(msgs)
         except Exception:  # the connection closed

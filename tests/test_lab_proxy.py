@@ -12,11 +12,9 @@ import time
 from pathlib import Path
 
 import httpx
-import msgspec
 import pytest
 import viser
 import websockets
-import zstandard
 from lab_client import hello, wait_for
 from live_server import free_port, live_server
 
@@ -24,6 +22,7 @@ import footlab.server.proxy as proxy
 from footlab.server.app import create_app
 from footlab.server.labcluster import LabConfig
 from footlab.server.labworker import TOKEN_HEADER, Endpoint
+from footlab.server.wire import window_messages
 
 PROTO = f"viser-v{viser.__version__}"
 CLIENT_PAGE = Path(viser.__file__).parent / "client" / "build" / "index.html"
@@ -41,16 +40,11 @@ async def viser_client(base: str, proto: str = PROTO, **kw):
     return ws
 
 
-def decode(frame: bytes) -> list[dict]:
-    """The messages of one viser frame: two lengths, zstd-compressed msgpack, raw buffers."""
-    size, packed = (int.from_bytes(frame[i : i + 8], "little") for i in (0, 8))
-    inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + packed], max_output_size=size)
-    return msgspec.msgpack.decode(inner)["messages"]
-
-
 def says(frames: list, text: str) -> bool:
     """Whether any message in ``frames`` carries ``text`` (a markdown, a notification)."""
-    return any(text in json.dumps(m, default=str) for f in frames if isinstance(f, bytes) for m in decode(f))
+    return any(
+        text in json.dumps(m, default=str) for f in frames if isinstance(f, bytes) for m in window_messages(f)
+    )
 
 
 async def closed(ws, timeout: float = 10.0):
