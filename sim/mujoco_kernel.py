@@ -3,11 +3,11 @@
 ``BipedSim._advance`` runs its control law in Python between ``mj_step1`` and ``mj_step2``.
 In a lab worker that loop shared one GIL with viser's thread, and the MuJoCo bindings
 release and take back the GIL around every call: each release handed it to viser's thread,
-so a step that costs a few microseconds alone waited for the interpreter's switch interval.
+and the step waited for it back (README, "Lab capacity", has the figures).
 Two remedies, both calling the same C functions of libmujoco:
 
-- ``c_steps``: ``mj_step1`` and ``mj_step2`` through ctypes, which keeps the GIL (and costs
-  ~3 µs less per step than the bindings). Every step the Python loop takes goes this way.
+- ``c_steps``: ``mj_step1`` and ``mj_step2`` through ctypes, which keeps the GIL (and skips
+  the bindings' per-call work). Every step the Python loop takes goes this way.
 - ``stand``: the commonest stretch, a standing biped with no sensor noise, no push ending
   and no support rising in it, compiled by numba. The same control law, the same float
   operations in the same order (``tests/test_mujoco.py`` checks the records bit for bit
@@ -16,9 +16,9 @@ Two remedies, both calling the same C functions of libmujoco:
   loop does the rest.
 
 Neither path has the bindings' error handling, which turns an ``mju_error`` into a Python
-exception: mj_step's only error is its arena running out, and this model's contacts use
-~0.2 % of it at most (``tests/test_mujoco.py``). Where libmujoco or numba is not found, the
-bindings do it all (``c_steps`` returns them; ``kernel()`` returns None).
+exception: mj_step's only error is its arena running out, and this model's contacts use a
+small part of it at most (``tests/test_mujoco.py`` bounds it below 1 %). Where libmujoco or
+numba is not found, the bindings do it all (``c_steps`` returns them; ``kernel()`` None).
 """
 
 from __future__ import annotations
@@ -133,5 +133,6 @@ def _compile() -> Callable[..., tuple[int, float, float, int]] | None:
 
 @functools.cache
 def kernel() -> Callable[..., tuple[int, float, float, int]] | None:
-    """``stand``, compiled on first use in each process (a fraction of a second)."""
+    """``stand``, compiled on its first call in each process (``server.labworker`` makes that
+    call at start, before any student waits on it)."""
     return _compile()

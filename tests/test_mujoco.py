@@ -278,16 +278,15 @@ def test_a_big_push_is_a_fall_and_the_sim_resets_itself():
     assert abs(sim.state()["theta"]) < 0.01 and not sim.sensors().fallen, "standing again after the reset"
 
 
-@pytest.mark.parametrize("gain", ["coupled", "diverging"])
-def test_the_compiled_steps_are_the_python_loop_bit_for_bit(gain, designs):
+@pytest.mark.parametrize("blow_up", [False, True])
+def test_the_compiled_steps_are_the_python_loop_bit_for_bit(blow_up):
     """``sim.mujoco_kernel``: the compiled standing steps, the Python loop through ctypes and
     the Python loop through the bindings give the same records, to the bit, through a shove
-    and its fall, the reset, a raised support (a ramp: the Python loop) and a diverging gain
-    (MuJoCo's own reset of a blown-up state)."""
-    K = COUPLED if gain == "coupled" else -50 * np.asarray(designs["coupled"])
+    and its fall, the reset, a raised support (a ramp: the Python loop), and a state that
+    blows up (MuJoCo resets its data itself: the compiled steps' other way to stop)."""
     runs = []
     for path in ("compiled", "ctypes", "bindings"):
-        sim = BipedSim(P, K, reset_delay=0.3)
+        sim = BipedSim(P, COUPLED, reset_delay=0.3)
         assert sim._stand is not None, "this platform runs the compiled steps"
         if path != "compiled":
             sim._stand = None
@@ -302,12 +301,15 @@ def test_the_compiled_steps_are_the_python_loop_bit_for_bit(gain, designs):
         for i in range(36):
             if i == 26:
                 sim.set_scenario(Scenario("raised_support", foot="left"))
+            if blow_up and i == 20:
+                sim.data.qvel[0] = np.nan  # MuJoCo's check resets the data on the next step
             sim.step(97)
             rows.append(sim._last.copy())
         runs.append((np.array(rows), [(e["kind"], e["t"]) for e in sim.events], sim.fall_reason))
     (a, ev, why), *others = runs
     kinds = [k for k, _ in ev]
     assert "fall" in kinds and "reset" in kinds, kinds
+    assert why == ("non-finite state" if blow_up else "tilt"), why
     for b, ev_b, why_b in others:
         assert ev_b == ev and why_b == why
         np.testing.assert_array_equal(a, b)
