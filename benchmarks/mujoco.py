@@ -6,14 +6,22 @@ Prints, from one run: raw ``mj_step`` steps/s of the model in quiet stance, step
 ``BipedSim.step`` (the case-4 controller, contact sensing and recording in the loop),
 their ratio, and the real-time factor; each the median of ``--repeats`` runs.
 Goals (issue 3): >= 50x real time with control and sensing, >= 0.5 of raw mj_step.
+
+Then ``BipedSim.step``'s three ways of stepping (``sim.mujoco_kernel``): the Python loop on
+the bindings' ``mj_step1/2`` (the baseline), the Python loop on libmujoco through ctypes, and
+the compiled standing steps; each alone and beside a thread running pure Python, as viser's
+event loop runs beside the scheduler in a lab worker (switch interval 1 ms, as there): CPU
+and wall time per step, medians of ``--repeats``, and the ratios to the baseline.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import statistics
 import sys
+import threading
 import time
 
 # Run as a script, this file's folder is sys.path[0] and its name would shadow the mujoco
@@ -47,6 +55,44 @@ def loop_steps_per_s(sim: BipedSim, steps: int) -> float:
     return steps / (time.perf_counter() - t0)
 
 
+def step_cost(sim: BipedSim, steps: int, busy: bool) -> tuple[float, float]:
+    """(CPU, wall) µs per step of ``sim.step`` in chunks of a scheduler tick (31 steps),
+    optionally beside a thread spinning in Python."""
+    stop = threading.Event()
+    spinner = threading.Thread(target=lambda: [None for _ in iter(stop.is_set, True)], daemon=True)
+    if busy:
+        spinner.start()
+        time.sleep(0.05)
+    sim.reset()
+    c0, w0 = time.thread_time(), time.perf_counter()
+    for _ in range(steps // 31):
+        sim.step(31)
+    cpu, wall = time.thread_time() - c0, time.perf_counter() - w0
+    stop.set()
+    if busy:
+        spinner.join()
+    n = steps // 31 * 31
+    return cpu / n * 1e6, wall / n * 1e6
+
+
+def paths(params: BipedParams, K) -> dict[str, BipedSim]:
+    """One standing sim per way of stepping (the private switches ``tests/test_mujoco.py``
+    uses to compare them bit for bit)."""
+    out = {}
+    for name in ("bindings", "ctypes", "compiled"):
+        sim = BipedSim(params, K)
+        if name != "compiled":
+            sim._stand = None
+        if name == "bindings":
+            sim._steps_c = (
+                functools.partial(mujoco.mj_step1, sim.model, sim.data),
+                functools.partial(mujoco.mj_step2, sim.model, sim.data),
+            )
+        sim.step(31)  # compiles the standing steps
+        out[name] = sim
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per repeat")
@@ -76,6 +122,25 @@ def main() -> None:
     print(f"ratio (goal >= 0.5):          {loop / raw:10.2f}")
     print(f"real-time factor (goal >= 50): {loop * sim.ts:9.1f}x")
     print(f"run() incl. set-up + metrics:  {run_rate:10.0f} steps/s ({run_rate * sim.ts:.1f}x real time)")
+
+    sys.setswitchinterval(0.001)  # as in a lab worker
+    sims = paths(params, K)
+    n = min(steps, 3100)  # beside a spinning thread a step can take ms of wall time
+    cost = {
+        (name, busy): [step_cost(s, n, busy) for _ in range(args.repeats)]
+        for name, s in sims.items()
+        for busy in (False, True)
+    }
+    med = {key: tuple(statistics.median(r[i] for r in runs) for i in (0, 1)) for key, runs in cost.items()}
+    print("\nBipedSim.step, µs per step (median of repeats); x: against the bindings in the same column")
+    print(f"{'path':>10} {'alone CPU':>10} {'beside: CPU':>12} {'wall':>9}")
+    for name in sims:
+        a, b = med[(name, False)][0], med[(name, True)]
+        base_a, base_b = med[("bindings", False)][0], med[("bindings", True)]
+        print(
+            f"{name:>10} {a:7.1f} {base_a / a:3.1f}x {b[0]:8.1f} {base_b[0] / b[0]:4.1f}x"
+            f" {b[1]:8.0f} {base_b[1] / b[1]:4.1f}x"
+        )
 
 
 if __name__ == "__main__":
