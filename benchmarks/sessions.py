@@ -108,10 +108,7 @@ class Client:
         async with websockets.connect(
             self.url, subprotocols=[self.proto], max_size=None, max_queue=None
         ) as ws:
-            # Reading starts before the hello is sent, as in a browser. With the hello sent
-            # first and 100 viewers opening at once, half the runs had 15-43 tabs whose send
-            # returned only when the session ended, so the watch never counted them; reading
-            # first, 1 run in 5 had 3 (README, "Lab capacity": the cause is not found).
+            # Reading starts before the hello is sent, as in a browser.
             reader = asyncio.create_task(self._read(ws))
             await ws.send(HELLO)
             clickers = [

@@ -68,6 +68,18 @@ class WorkerConfig:
             raise FootlabError(f"max sessions must be an integer >= 1; got {self.max_sessions!r}")
 
 
+class ControlServer(ThreadingHTTPServer):
+    """The control API's HTTP server, one thread per request. Its accept queue holds a
+    lecture hall's burst: each viewer opening a watch link is one ``POST /watch/<id>`` from
+    the app, all at once. socketserver's default queue of 5 dropped the rest of the
+    connections, and those arrived after the app's 2 s ``CONTROL_TIMEOUT`` (the SYN is sent
+    again after 1 s, then 3 s). The app then took the worker for gone and told the viewer
+    the session had ended."""
+
+    request_queue_size = 1024  # the kernel caps it at net.core.somaxconn
+    daemon_threads = True
+
+
 class LabNode:
     """A ``Lab`` and its control API, in this process (threads)."""
 
@@ -78,8 +90,7 @@ class LabNode:
             config.max_sessions, port=config.viser_port, index=config.index, max_viewers=config.max_viewers
         )
         self._load = Load()
-        self.http = ThreadingHTTPServer(("127.0.0.1", config.control_port), self._handler())
-        self.http.daemon_threads = True
+        self.http = ControlServer(("127.0.0.1", config.control_port), self._handler())
         self._thread = threading.Thread(target=self.http.serve_forever, name="lab-control", daemon=True)
         self._thread.start()
         threading.Thread(target=self._trim, name="lab-trim", daemon=True).start()

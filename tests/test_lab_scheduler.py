@@ -21,14 +21,16 @@ def test_a_failing_render_keeps_the_physics_and_stops_the_session_after_max_erro
 
     healthy: list[float] = []
     try:
-        reg.open("bad", start=False)
+        bad = reg.open("bad", start=False)
         reg.start("bad", broken, on_stop=lambda s, why: stopped.append((s.sid, why)))
         reg.open("good", render=lambda s, plots: healthy.append(s.sim.t))
         assert wait_for(lambda: stopped, 10), "the failing session must be stopped"
         assert stopped == [("bad", STOPPED)]
         assert "bad" not in reg.sids() and not reg.full, "its place is freed"
         assert len(times) == MAX_ERRORS
-        assert all(b > a for a, b in zip(times, times[1:])), "render errors must not reset the physics"
+        # A tick may take no step (one that comes right after a late one), but none goes back.
+        assert all(b >= a for a, b in zip(times, times[1:])) and times[-1] > times[0], times
+        assert not [e for e in bad.events if e["kind"] == "reset"], "render errors must not reset the physics"
         n = len(healthy)
         assert wait_for(lambda: len(healthy) > n + 10), "the other session runs on"
         assert reg.get("good").errors == 0

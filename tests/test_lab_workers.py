@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import asyncio
 import os
+import selectors
 import signal
+import socket
 import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 from lab_client import wait_for
 from live_server import live_server
@@ -15,13 +18,47 @@ from test_lab_proxy import closed, sessions, viser_client
 
 from footlab.server.app import create_app
 from footlab.server.labcluster import LabConfig
-from footlab.server.labworker import split
+from footlab.server.labworker import ControlServer, split
 from footlab.server.proxy import RESTARTED, WORKER_GONE
 
 
 def test_places_are_split_over_the_workers_to_the_total():
     assert split(40, 2) == [20, 20] and split(41, 2) == [21, 20] and split(3, 3) == [1, 1, 1]
     assert sum(split(17, 5)) == 17
+
+
+def handshakes(server_cls, n: int = 100, wait: float = 0.5) -> int:
+    """Of ``n`` connections opened at once to a listening ``server_cls`` that accepts none of
+    them, how many the kernel completes within ``wait`` s: what its accept queue holds (a
+    dropped one is tried again only after 1 s)."""
+    server = server_cls(("127.0.0.1", 0), BaseHTTPRequestHandler)  # listens; never serves
+    sel = selectors.DefaultSelector()
+    socks = []
+    try:
+        for _ in range(n):
+            c = socket.socket()
+            c.setblocking(False)
+            c.connect_ex(server.server_address)
+            sel.register(c, selectors.EVENT_WRITE)
+            socks.append(c)
+        done, end = 0, time.monotonic() + wait
+        while done < n and (left := end - time.monotonic()) > 0:
+            for key, _ in sel.select(left):
+                sel.unregister(key.fileobj)
+                done += key.fileobj.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR) == 0
+        return done
+    finally:
+        for c in socks:
+            c.close()
+        server.server_close()
+
+
+def test_the_control_api_takes_a_lecture_halls_burst_of_connections():
+    """100 viewers opening a watch link at once are 100 requests to the worker's control API
+    at once. socketserver's queue of 5 drops most of them (they are tried again after 1 s,
+    then 3 s: past the app's 2 s timeout, and the viewer was told the session had ended)."""
+    assert handshakes(ThreadingHTTPServer) < 20, "the baseline: socketserver's default queue drops them"
+    assert handshakes(ControlServer) == 100
 
 
 def test_two_workers_a_killed_one_restarts_and_the_other_is_untouched():
