@@ -17,7 +17,6 @@ and wall time per step, medians of ``--repeats``, and the ratios to the baseline
 from __future__ import annotations
 
 import argparse
-import functools
 import os
 import statistics
 import sys
@@ -76,18 +75,11 @@ def step_cost(sim: BipedSim, steps: int, busy: bool) -> tuple[float, float]:
 
 
 def paths(params: BipedParams, K) -> dict[str, BipedSim]:
-    """One standing sim per way of stepping (the private switches ``tests/test_mujoco.py``
-    uses to compare them bit for bit)."""
+    """One standing sim per way of stepping (``BipedSim.set_stepping``), the baseline first."""
     out = {}
     for name in ("bindings", "ctypes", "compiled"):
         sim = BipedSim(params, K)
-        if name != "compiled":
-            sim._stand = None
-        if name == "bindings":
-            sim._steps_c = (
-                functools.partial(mujoco.mj_step1, sim.model, sim.data),
-                functools.partial(mujoco.mj_step2, sim.model, sim.data),
-            )
+        sim.set_stepping(name)
         sim.step(31)  # compiles the standing steps
         out[name] = sim
     return out

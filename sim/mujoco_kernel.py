@@ -52,9 +52,10 @@ def _libmujoco() -> ctypes.PyDLL | None:
     return lib
 
 
-def c_steps(model: Any, data: Any) -> tuple[Callable[[], None], Callable[[], None]]:
-    """``mj_step1(model, data)`` and ``mj_step2(model, data)`` as calls of no argument."""
-    lib: Any = _libmujoco()
+def c_steps(model: Any, data: Any, bindings: bool = False) -> tuple[Callable[[], None], Callable[[], None]]:
+    """``mj_step1(model, data)`` and ``mj_step2(model, data)`` as calls of no argument; the
+    bindings' own where asked (or where libmujoco is not found)."""
+    lib: Any = None if bindings else _libmujoco()
     if lib is None or not hasattr(data, "_address"):
         import mujoco  # the bindings, which take the objects themselves
 

@@ -61,6 +61,7 @@ LOW_FRACTION = 0.5  # fallen if the body's CoM drops below this fraction of its 
 MAX_STEPS = 600_000  # longest run (10 min at 1 kHz)
 CHUNK = 8192  # steps per inner loop call (bounds the buffers)
 MAX_EVENTS = 10_000  # a live sim keeps the latest events only
+STEPPINGS = ("compiled", "ctypes", "bindings")  # BipedSim.set_stepping
 
 
 @dataclass(frozen=True)
@@ -132,9 +133,8 @@ class BipedSim:
         self.params = params or BipedParams()
         self.model = build(self.params)
         self.data = mujoco.MjData(self.model)
-        self._steps_c = c_steps(self.model, self.data)
         self._time = time_view(self.data)
-        self._stand = kernel() if self._time is not None else None
+        self.set_stepping("compiled" if self._time is not None and kernel() is not None else "ctypes")
         m = self.model
         self.ts = float(m.opt.timestep)
         self.auto_reset = bool(auto_reset)
@@ -168,6 +168,7 @@ class BipedSim:
         self._bodies = [(i, m.body(i).name) for i in range(1, m.nbody)]  # what frames() reports
         self._mocap = {s: int(m.body_mocapid[m.body(f"{s}_support").id]) for s in FEET}
         self._i_tau = [adr[f"{s}_ankle_torque"] for s in FEET]
+        self._idx = np.array((self._i_zx, self._i_zz, self._i_wy, self._i_comz, *self._i_tau))  # for stand
         jnt = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{s}_ankle") for s in FEET]
         self._ankle_dof = [int(m.jnt_dofadr[j]) for j in jnt]
         self._ankle_qpos = [int(m.jnt_qposadr[j]) for j in jnt]
@@ -242,6 +243,22 @@ class BipedSim:
         self.K = K = _gain(controller)
         self.case = str(case)
         self._k = [float(v) for v in K.ravel()]
+        self._k_array = np.array(self._k)  # the compiled steps' copy
+
+    def set_stepping(self, how: str) -> None:
+        """How the steps call MuJoCo (``sim.mujoco_kernel``): ``compiled`` (a standing
+        biped's steps without the GIL; the default where numba and libmujoco are found),
+        ``ctypes`` (every step in Python, libmujoco through ctypes) or ``bindings`` (through
+        ``mujoco.mj_step1/2``). The same records either way, bit for bit: this is for
+        comparing them."""
+        if how not in STEPPINGS:
+            raise FootlabError(f"stepping must be one of {', '.join(STEPPINGS)}; got {how!r}")
+        self._steps_c = c_steps(self.model, self.data, bindings=how == "bindings")
+        self._stand = kernel() if how == "compiled" and self._time is not None else None
+        if how == "compiled" and self._stand is None:
+            raise FootlabError(
+                "the compiled steps need numba, libmujoco and its mjData layout; one is missing here"
+            )
 
     def set_offsets(self, offsets: ArrayLike) -> None:
         d = check_vector("offsets", offsets, 2, context="(left, right offset torque, N m)")
@@ -372,8 +389,7 @@ class BipedSim:
             if end > 0:
                 i0, aL, aR, fell = self._stand(
                     self.model._address, d._address, sd, ctrl, self._time, rec, 0, end, base,
-                    np.array(self._k), np.array((dL, dR)), np.array((aL, aR)), ts, cos_fall, low_z,
-                    np.array((izx, izz, iwy, icom, itL, itR)),
+                    self._k_array, np.array((dL, dR)), np.array((aL, aR)), ts, cos_fall, low_z, self._idx,
                 )  # fmt: skip
                 if fell:
                     fallen_at = self._fell(base + i0 - 1, fell == BLOWN, aL + aR, reset_steps)

@@ -4,7 +4,6 @@ Sarcos Primus."""
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 
@@ -19,7 +18,7 @@ from footlab.sim.design import design
 from footlab.sim.disturbances import Noise, Push, Scenario
 from footlab.sim.linear_sim import simulate
 from footlab.sim.metrics import series, summarise
-from footlab.sim.mujoco_sim import BipedSim, run
+from footlab.sim.mujoco_sim import STEPPINGS, BipedSim, run
 from footlab.sim.params import BalanceParams
 
 P = BipedParams()
@@ -285,16 +284,12 @@ def test_the_compiled_steps_are_the_python_loop_bit_for_bit(blow_up):
     and its fall, the reset, a raised support (a ramp: the Python loop), and a state that
     blows up (MuJoCo resets its data itself: the compiled steps' other way to stop)."""
     runs = []
-    for path in ("compiled", "ctypes", "bindings"):
+    for path in STEPPINGS:
         sim = BipedSim(P, COUPLED, reset_delay=0.3)
         assert sim._stand is not None, "this platform runs the compiled steps"
-        if path != "compiled":
-            sim._stand = None
-        if path == "bindings":
-            sim._steps_c = (
-                functools.partial(mujoco.mj_step1, sim.model, sim.data),
-                functools.partial(mujoco.mj_step2, sim.model, sim.data),
-            )
+        sim.set_stepping(path)
+        assert (sim._stand is not None) == (path == "compiled")
+        assert (sim._steps_c[0].func is mujoco.mj_step1) == (path == "bindings")
         rows = []
         sim.step(100)
         sim.push(300.0, 0.2)  # topples it: a fall, then a reset
@@ -306,6 +301,8 @@ def test_the_compiled_steps_are_the_python_loop_bit_for_bit(blow_up):
             sim.step(97)
             rows.append(sim._last.copy())
         runs.append((np.array(rows), [(e["kind"], e["t"]) for e in sim.events], sim.fall_reason))
+    with pytest.raises(FootlabError, match="stepping must be one of compiled, ctypes, bindings"):
+        sim.set_stepping("fast")
     (a, ev, why), *others = runs
     kinds = [k for k, _ in ev]
     assert "fall" in kinds and "reset" in kinds, kinds
