@@ -11,6 +11,7 @@ and carries on, and the others never notice.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import secrets
 import threading
@@ -18,6 +19,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 
+from footlab.server import wire
 from footlab.server.session import MAX_TICK_SIM, LabSession
 from footlab.sim.checks import FootlabError
 
@@ -201,13 +203,14 @@ class Scheduler(threading.Thread):
             # Three phases: every session's physics, then every frame collected, then all sent.
             # The physics releases the GIL at each MuJoCo call; were frames sent in between,
             # viser's event loop would take it each time and the physics wait for it back.
-            # Sent last, they wake viser's loop once a tick, and it writes them while this
-            # thread sleeps until the next beat.
+            # Sent last, under one wake-up of viser's loop (``wire.one_wakeup``), it writes
+            # them while this thread sleeps until the next beat.
             marks = [time.perf_counter()]
             for phase in (self._step, self._draw, self._send):
-                for t in tickers:
-                    if t.active:
-                        phase(t)
+                with wire.one_wakeup() if phase == self._send else contextlib.nullcontext():
+                    for t in tickers:
+                        if t.active:
+                            phase(t)
                 marks.append(time.perf_counter())
             for i, name in enumerate(("step", "draw", "send")):  # wall ms per tick, smoothed
                 self.phase_ms[name] = 0.9 * self.phase_ms[name] + 0.1 * (marks[i + 1] - marks[i]) * 1e3

@@ -14,8 +14,10 @@ own setter queues, so an upgrade that changes them fails there, not in a browser
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 import msgspec
@@ -64,6 +66,58 @@ def _safe_buffer_init(self: AsyncMessageBuffer, *args: Any, **kwargs: Any) -> No
 
 AsyncMessageBuffer.__init__ = _safe_buffer_init  # type: ignore[method-assign]  # before any server is made
 
+# One wake-up of viser's event loop for a whole send phase, not one per session. viser's
+# ``atomic_end`` wakes the loop with ``call_soon_threadsafe``, a write to the loop's self-pipe;
+# the write releases the GIL, the loop it just woke takes it, and the sending thread waits
+# for it back: once per session per tick, the hand-off the scheduler's phases exist to
+# avoid. Inside ``one_wakeup()`` the buffers to wake are collected and woken at its end,
+# in one call per event loop.
+_deferred = threading.local()
+_atomic_end = AsyncMessageBuffer.atomic_end
+
+
+def _deferring_atomic_end(self: AsyncMessageBuffer) -> None:
+    pending: dict[int, AsyncMessageBuffer] | None = getattr(_deferred, "buffers", None)
+    if pending is None:
+        _atomic_end(self)
+        return
+    with self.buffer_lock:
+        self.atomic_counter -= 1
+        if self.atomic_counter == 0:
+            pending[id(self)] = self
+
+
+AsyncMessageBuffer.atomic_end = _deferring_atomic_end  # type: ignore[method-assign]
+
+
+def _wake(buffers: Iterable[AsyncMessageBuffer]) -> None:
+    for b in buffers:
+        b.message_event.set()
+
+
+@contextlib.contextmanager
+def one_wakeup() -> Iterator[None]:
+    """Within this (on one thread), ``atomic()`` blocks that end wake viser's loop once, here."""
+    outer = getattr(_deferred, "buffers", None)
+    if outer is not None:  # nested: the outer block wakes them
+        yield
+        return
+    pending: dict[int, AsyncMessageBuffer] = {}
+    _deferred.buffers = pending
+    try:
+        yield
+    finally:
+        _deferred.buffers = None
+        by_loop: dict[asyncio.AbstractEventLoop, list[AsyncMessageBuffer]] = {}
+        for b in pending.values():
+            by_loop.setdefault(b.event_loop, []).append(b)
+        for loop, buffers in by_loop.items():
+            try:
+                loop.call_soon_threadsafe(_wake, buffers)
+            except RuntimeError:  # the loop is closed (teardown): nothing to wake, as viser's
+                pass
+
+
 # One encoding per window, whatever the number of viewers. viser's ``_message_producer``
 # serialises, msgpacks and zstd-compresses each window for each connection, though every
 # viewer of a watch that keeps up gets the same window of the same broadcast messages: at
@@ -76,10 +130,25 @@ SHARED_WINDOWS = 8
 _viser_producer = _infra._message_producer
 
 
+_POSE_FIELD = {M.SetPositionMessage: "position", M.SetOrientationMessage: "wxyz"}
+
+
+def _serializable(message: M.Message, binary_buffers: list[memoryview]) -> dict[str, Any]:
+    """``message.as_serializable_dict``: for a pose of plain floats (what ``_apply`` queues,
+    most of a moving biped's messages) the same dict, built without viser's walk through
+    every field's type hints."""
+    field = _POSE_FIELD.get(type(message))
+    if field is not None:
+        v, name, owner = getattr(message, field), message.name, message.owner  # type: ignore[attr-defined]
+        if type(v) is tuple and all(type(x) is float for x in v) and type(name) is str and type(owner) is str:
+            return {"name": name, field: v, "owner": owner, "type": type(message).__name__}
+    return message.as_serializable_dict(binary_buffers)
+
+
 def _encode(outgoing: Sequence[M.Message], zstd: zstandard.ZstdCompressor) -> bytes:
     """A window on the wire, as viser's producer lays it out (see its docstring)."""
     binary_buffers: list[memoryview] = []
-    serialized = tuple(message.as_serializable_dict(binary_buffers) for message in outgoing)
+    serialized = tuple(_serializable(message, binary_buffers) for message in outgoing)
     inner = msgspec.msgpack.encode(
         {
             "messages": serialized,

@@ -81,3 +81,21 @@ def test_what_escapes_a_tick_stops_that_session_not_the_scheduler():
         assert reg._scheduler.is_alive()
     finally:
         reg.close_all()
+
+
+def test_every_session_is_sent_inside_one_wakeup_of_the_event_loop():
+    """The send phase runs under ``wire.one_wakeup``: the sessions' flushes queue their
+    frames and viser's loop is woken once for all of them (``test_lab_wire`` checks what
+    ``one_wakeup`` itself does)."""
+    from footlab.server import wire
+
+    reg = SessionRegistry(cap=3)
+    inside: dict[str, list[bool]] = {sid: [] for sid in ("a", "b", "c")}
+    try:
+        for sid in inside:
+            reg.open(sid, start=False)
+            reg.start(sid, flush=lambda sid=sid: inside[sid].append(wire._deferred.buffers is not None))
+        assert wait_for(lambda: all(len(v) > 5 for v in inside.values()))
+        assert all(all(v) for v in inside.values()), {k: v.count(False) for k, v in inside.items()}
+    finally:
+        reg.close_all()

@@ -217,3 +217,86 @@ def test_a_broadcast_window_is_encoded_once_for_every_connection_as_viser_encode
         ), "a client's own buffer is encoded as viser does"
 
     asyncio.run(go())
+
+
+def test_a_pose_is_serialised_as_viser_serialises_it():
+    from viser import _messages as M
+
+    plain = [
+        M.SetPositionMessage("/body", (0.1, -0.2, 1.3)),
+        M.SetOrientationMessage("/feet/left", (1.0, 0.0, 0.0, 0.0)),
+    ]
+    plain[1].owner = "client-3"
+    odd = [  # not what _apply queues: viser's own walk converts these
+        M.SetPositionMessage("/body", tuple(np.float32([0.1, 0.2, 0.3]))),
+        M.SetOrientationMessage("/body", (1, 0, 0, 0)),
+        M.SetSceneNodeVisibilityMessage("/body", np.bool_(True)),
+    ]
+    for m in plain + odd:
+        fast, theirs = wire._serializable(m, []), m.as_serializable_dict([])
+        assert fast == theirs and list(fast) == list(theirs), (m, fast, theirs)
+        assert all(type(x) is float for x in fast.get("position", fast.get("wxyz", (0.0,)))), fast
+
+
+def test_one_wakeup_wakes_each_event_loop_once_for_a_whole_send_phase():
+    """Inside ``one_wakeup`` an ``atomic()`` block that ends does not write to its loop's
+    self-pipe (each write hands the GIL to the loop it wakes); the block's end wakes every
+    buffer in one call per loop. Outside it, viser wakes the loop at each block's end."""
+    import asyncio
+    import threading
+
+    from viser import _messages as M
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    loops = [asyncio.new_event_loop() for _ in range(2)]
+    calls = {id(loop): 0 for loop in loops}
+    for loop in loops:
+        real = loop.call_soon_threadsafe
+
+        def counting(*args, loop=loop, real=real):
+            calls[id(loop)] += 1
+            return real(*args)
+
+        loop.call_soon_threadsafe = counting  # type: ignore[method-assign]
+    buffers = [AsyncMessageBuffer(loops[i % 2], persistent_messages=False) for i in range(6)]
+    woken = [threading.Event() for _ in buffers]
+
+    async def wait(b: AsyncMessageBuffer, done: threading.Event) -> None:
+        await b.message_event.wait()
+        done.set()
+
+    async def wait_all(loop: asyncio.AbstractEventLoop) -> None:
+        await asyncio.gather(*(wait(b, e) for b, e in zip(buffers, woken) if b.event_loop is loop))
+
+    runners = []
+    for loop in loops:
+        runners.append(threading.Thread(target=loop.run_until_complete, args=(wait_all(loop),)))
+        runners[-1].start()
+    try:
+
+        def frame(b: AsyncMessageBuffer) -> None:  # what LabView.flush does, in client.atomic()
+            b.atomic_start()
+            b.atomic_start()  # nested, as atomic() inside atomic()
+            b.push(M.SetPositionMessage("/body", (0.0, 0.0, 1.0)))
+            b.atomic_end()
+            b.atomic_end()
+
+        base = dict(calls)
+        with wire.one_wakeup():
+            for b in buffers:
+                frame(b)
+            with wire.one_wakeup():  # nested: the outer one wakes
+                frame(buffers[0])
+            assert calls == base, "a loop was woken inside one_wakeup"
+            assert not any(e.is_set() for e in woken)
+        assert all(calls[k] - base[k] == 1 for k in calls), calls
+        assert all(e.wait(5) for e in woken), "a buffer's waiter was not woken"
+        assert all(b.atomic_counter == 0 for b in buffers)
+        base = dict(calls)
+        frame(buffers[0])  # outside: viser's own wake-up, once per block
+        assert calls[id(loops[0])] - base[id(loops[0])] == 1
+    finally:
+        for r in runners:
+            r.join(5)
+        for loop in loops:
+            loop.close()
