@@ -18,7 +18,7 @@ import contextlib
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from typing import Any
+from typing import Any, get_args, get_origin
 
 import msgspec
 import numpy as np
@@ -29,6 +29,7 @@ from viser._gui_handles import GuiMarkdownHandle
 from viser._scene_handles import SceneNodeHandle
 from viser.infra import _infra
 from viser.infra._async_message_buffer import AsyncMessageBuffer
+from viser.infra._messages import get_type_hints_cached, wire_field_names
 
 
 class LoopSideEvent(asyncio.Event):
@@ -130,18 +131,48 @@ SHARED_WINDOWS = 8
 _viser_producer = _infra._message_producer
 
 
-_POSE_FIELD = {M.SetPositionMessage: "position", M.SetOrientationMessage: "wxyz"}
+def _plain_check(hint: object) -> Callable[[Any], bool] | None:
+    """A test that a field's value is one viser's serialisation leaves as it is, for a
+    field of type ``hint``; None for a type it may convert (int, arrays, nested messages)."""
+    if hint in (str, bool, float):
+        return lambda v, t=hint: type(v) is t
+    args = get_args(hint)
+    if get_origin(hint) is tuple and args and all(a is float or a is ... for a in args):
+        return lambda v: type(v) is tuple and all(type(x) is float for x in v)
+    if get_origin(hint) is dict and args == (str, Any):
+        return _plain_dict
+    return None
+
+
+def _plain_value(v: object) -> bool:
+    """A value of a ``Dict[str, Any]`` field that viser leaves as it is."""
+    t = type(v)
+    return t is str or t is bool or t is float or (t is tuple and all(type(x) is float for x in v))  # type: ignore[attr-defined]
+
+
+def _plain_dict(v: object) -> bool:
+    return type(v) is dict and all(type(k) is str and _plain_value(x) for k, x in v.items())  # type: ignore[attr-defined]
+
+
+_plain_fields: dict[type, tuple[tuple[str, Callable[[Any], bool]], ...] | None] = {}
 
 
 def _serializable(message: M.Message, binary_buffers: list[memoryview]) -> dict[str, Any]:
-    """``message.as_serializable_dict``: for a pose of plain floats (what ``_apply`` queues,
-    most of a moving biped's messages) the same dict, built without viser's walk through
-    every field's type hints."""
-    field = _POSE_FIELD.get(type(message))
-    if field is not None:
-        v, name, owner = getattr(message, field), message.name, message.owner  # type: ignore[attr-defined]
-        if type(v) is tuple and all(type(x) is float for x in v) and type(name) is str and type(owner) is str:
-            return {"name": name, field: v, "owner": owner, "type": type(message).__name__}
+    """``message.as_serializable_dict``, built directly when every field already holds what
+    viser would make of it (str, bool, float, tuples of floats, dicts of those): the poses,
+    visibilities, texts and markdown of a frame, most of its messages. viser's own walks the
+    type hints of every field of every message."""
+    cls = type(message)
+    if cls not in _plain_fields:
+        hints = get_type_hints_cached(cls)
+        checks = tuple((n, _plain_check(hints[n])) for n in wire_field_names(cls))
+        _plain_fields[cls] = None if any(c is None for _, c in checks) else checks  # type: ignore[assignment]
+    fields = _plain_fields[cls]
+    if fields is not None:
+        out = {n: getattr(message, n) for n, _ in fields}
+        if all(check(out[n]) for n, check in fields):
+            out["type"] = cls.__name__
+            return out
     return message.as_serializable_dict(binary_buffers)
 
 

@@ -3,6 +3,7 @@ only skips their validation), for every kind of update the lab sends per frame."
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 import pytest
 import viser
@@ -219,23 +220,35 @@ def test_a_broadcast_window_is_encoded_once_for_every_connection_as_viser_encode
     asyncio.run(go())
 
 
-def test_a_pose_is_serialised_as_viser_serialises_it():
+def test_a_frame_s_messages_are_serialised_as_viser_serialises_them():
     from viser import _messages as M
 
-    plain = [
+    plain = [  # what a frame queues: built directly
         M.SetPositionMessage("/body", (0.1, -0.2, 1.3)),
         M.SetOrientationMessage("/feet/left", (1.0, 0.0, 0.0, 0.0)),
+        M.SetSceneNodeVisibilityMessage("/markers/cop_left", False),
+        M.GuiUpdateMessage("a1b2", {"content": "<svg viewBox='0 0 4 3'></svg>"}),
+        M.GuiUpdateMessage("a1b2", {"_markdown": "t = 3.19 s", "visible": True, "value": 0.5}),
+        M.SceneNodeUpdateMessage("/markers/contact_left", {"text": "flat", "position": (0.0, 1.0, 2.0)}),
     ]
     plain[1].owner = "client-3"
-    odd = [  # not what _apply queues: viser's own walk converts these
+    odd = [  # not plain: viser's own walk converts these (or extracts the arrays)
         M.SetPositionMessage("/body", tuple(np.float32([0.1, 0.2, 0.3]))),
         M.SetOrientationMessage("/body", (1, 0, 0, 0)),
         M.SetSceneNodeVisibilityMessage("/body", np.bool_(True)),
+        M.GuiUpdateMessage("a1b2", {"value": 3, "scale": np.float64(2.0)}),
+        M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0), np.ones(3))}),
+        M.SceneNodeUpdateMessage("/force", {"points": np.zeros((1, 2, 3), np.float32)}),
+        M.GuiUpdateMessage("a1b2", {"options": {"nested": (1.0,)}}),
     ]
     for m in plain + odd:
-        fast, theirs = wire._serializable(m, []), m.as_serializable_dict([])
+        fast_buffers: list = []
+        their_buffers: list = []
+        fast, theirs = wire._serializable(m, fast_buffers), m.as_serializable_dict(their_buffers)
         assert fast == theirs and list(fast) == list(theirs), (m, fast, theirs)
-        assert all(type(x) is float for x in fast.get("position", fast.get("wxyz", (0.0,)))), fast
+        assert [bytes(b) for b in fast_buffers] == [bytes(b) for b in their_buffers]
+        assert msgspec.msgpack.encode(fast) == msgspec.msgpack.encode(theirs)
+    assert all(wire._plain_fields[type(m)] is not None for m in plain), "each kind has a direct path"
 
 
 def test_one_wakeup_wakes_each_event_loop_once_for_a_whole_send_phase():
