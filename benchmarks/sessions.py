@@ -238,22 +238,27 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def physics_cost(mix: bool = True, seconds: float = 16.0) -> float:
+def physics_cost(mix: bool = True, seconds: float = RESET_EVERY, repeats: int = 3) -> float:
     """CPU seconds one session's physics and sampling take per sim second, ticked as the
-    scheduler does (32 ticks a second, a frame each), no viewer; over the benchmark's mix."""
+    scheduler does (32 ticks a second, a frame each), no viewer; over the benchmark's mix.
+    Each case is the median of ``repeats`` runs of one Reset cycle: a single run moves with
+    the machine's load, and the ceiling with it."""
     from footlab.server.session import LabSession
 
     costs = []
     for case in ("coupled", "independent") if mix else ("coupled",):
-        s = LabSession("bench", case=case)
-        s.advance(1000)
-        t = time.process_time()
-        for i in range(int(seconds * 32)):
-            if case == "independent" and i % int(RESET_EVERY * 32) == 0:  # as the tabs press Reset
-                s.reset()
-            s.advance(31)
-            s.frame()
-        costs.append((time.process_time() - t) / (seconds * 32 * 31 * s.sim.ts))
+        runs = []
+        for _ in range(repeats):
+            s = LabSession("bench", case=case)
+            s.advance(1000)
+            t = time.process_time()
+            for i in range(int(seconds * 32)):
+                if case == "independent" and i % int(RESET_EVERY * 32) == 0:  # as the tabs press Reset
+                    s.reset()
+                s.advance(31)
+                s.frame()
+            runs.append((time.process_time() - t) / (seconds * 32 * 31 * s.sim.ts))
+        costs.append(statistics.median(runs))
     return statistics.mean(costs)
 
 
