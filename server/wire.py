@@ -131,6 +131,16 @@ SHARED_WINDOWS = 8
 _viser_producer = _infra._message_producer
 
 
+def _floats(v: Any) -> bool:
+    return type(v) is tuple and all(type(x) is float for x in v)
+
+
+def _plain_dict(v: Any) -> bool:
+    """A ``Dict[str, Any]`` field's value that viser leaves as it is."""
+    plain = (str, bool, float)
+    return type(v) is dict and all(type(k) is str and (type(x) in plain or _floats(x)) for k, x in v.items())
+
+
 def _plain_check(hint: object) -> Callable[[Any], bool] | None:
     """A test that a field's value is one viser's serialisation leaves as it is, for a
     field of type ``hint``; None for a type it may convert (int, arrays, nested messages)."""
@@ -138,20 +148,10 @@ def _plain_check(hint: object) -> Callable[[Any], bool] | None:
         return lambda v, t=hint: type(v) is t
     args = get_args(hint)
     if get_origin(hint) is tuple and args and all(a is float or a is ... for a in args):
-        return lambda v: type(v) is tuple and all(type(x) is float for x in v)
+        return _floats
     if get_origin(hint) is dict and args == (str, Any):
         return _plain_dict
     return None
-
-
-def _plain_value(v: object) -> bool:
-    """A value of a ``Dict[str, Any]`` field that viser leaves as it is."""
-    t = type(v)
-    return t is str or t is bool or t is float or (t is tuple and all(type(x) is float for x in v))  # type: ignore[attr-defined]
-
-
-def _plain_dict(v: object) -> bool:
-    return type(v) is dict and all(type(k) is str and _plain_value(x) for k, x in v.items())  # type: ignore[attr-defined]
 
 
 _plain_fields: dict[type, tuple[tuple[str, Callable[[Any], bool]], ...] | None] = {}
