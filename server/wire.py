@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 import zstandard
 from viser import _messages as M
-from viser._gui_handles import GuiMarkdownHandle
+from viser._gui_handles import GuiMarkdownHandle, GuiUplotHandle
 from viser._scene_handles import SceneNodeHandle
 from viser.infra import _infra
 from viser.infra._async_message_buffer import AsyncMessageBuffer
@@ -251,11 +251,22 @@ _POSE = {"position": M.SetPositionMessage, "wxyz": M.SetOrientationMessage}
 _casts: dict[tuple[type, str], Callable[[Any], Any] | None] = {}
 
 
+# A plot's data go as float32, not viser's float64. The plots' arrays are most of a
+# session's bytes (every plot update sends each series whole), and a class shares one
+# network. float32 holds 7 significant digits: a CoP to a µm, and the sim time to a
+# millisecond for days. viser's client reads "<f4" into a Float32Array, which uPlot takes
+# as it takes a Float64Array.
+PLOT_DTYPE = np.float32
+
+
 def _caster(h, prop: str) -> Callable[[Any], Any] | None:
     """The cast viser's setter applies to ``prop`` of ``h``'s kind, worked out once per kind
     (viser compares the type hint with numpy's array aliases on every assignment, which
-    costs more than the assignment), or None when ``prop`` is not a plain props field."""
+    costs more than the assignment), or None when ``prop`` is not a plain props field.
+    The one exception is a plot's data, sent as ``PLOT_DTYPE``."""
     key = (type(h), prop)
+    if key == (GuiUplotHandle, "data"):
+        return lambda v: tuple(np.array(x, dtype=PLOT_DTYPE) for x in v)
     if key not in _casts:
         hint = getattr(h, "_prop_hints", {}).get(prop)
         dtype = next((d for d in _DTYPES if hint == npt.NDArray[d]), None)

@@ -448,3 +448,28 @@ def test_arrow_keys_on_a_slider_move_the_slider_not_the_camera(tab1366):
         )
     finally:
         tab.view.panels.set_view("Whole body")
+
+
+def test_the_plots_draw_their_float32_series(tab1366):
+    """A plot's data go as float32 (``wire.PLOT_DTYPE``, half of viser's bytes): the browser
+    draws the CoP plot's left and right series from them, each in its foot's colour."""
+    tab = tab1366
+    page, s = tab.page, tab.session
+    # Case coupled from rest, with the paper's -0.5 N m on the right ankle: for its first
+    # seconds the two CoPs part (then the design brings them together, one line over the other).
+    s.set_time_scale(1.0)
+    s.setup("coupled", (0.0, -0.5))  # both feet on the ground, reset, running
+    page.get_by_role("tab", name="Plots").click()
+    try:
+        canvases = page.locator(".uplot canvas")
+        assert wait_for(lambda: canvases.count() >= 3, 15), "three plots"
+        ro = tab.view.panels.readouts
+        assert wait_for(lambda: s.sim.t > 1.5 and len(ro.plot_cop.data[0]) > 20, 15), "the plots have data"
+        assert all(x.dtype == np.float32 for x in ro.plot_cop.data), [x.dtype for x in ro.plot_cop.data]
+        img = tab.shot("plots")
+        box = canvases.first.bounding_box()
+        corners = (box["x"], box["y"], box["x"] + box["width"], box["y"] + box["height"])
+        drawn = {foot: colour_pixels(img, corners, rgb) for foot, rgb in COLOURS.items()}
+        assert all(n > 40 for n in drawn.values()), f"series pixels in the CoP plot: {drawn}"
+    finally:
+        page.get_by_role("tab", name="Force plate").click()

@@ -85,6 +85,15 @@ def test_pose_visibility_points_text_colour_plots_and_markdown_match_viser(serve
     for make, prop, value in cases:
         viser_way, ours, a, b = both(server, make, prop, value)
         assert viser_way, f"{prop}: viser queued nothing; the comparison would be empty"
+        if prop == "data":  # a plot's data go as float32 (wire.PLOT_DTYPE), the rest as viser's
+            (kind, _, buffers), (our_kind, our_d, our_buffers) = viser_way[0], ours[0]
+            assert our_kind == kind and all(x["dtype"] == "<f4" for x in our_d["updates"]["data"])
+            assert our_buffers == [np.frombuffer(b).astype(np.float32).tobytes() for b in buffers]
+            assert all(
+                x.dtype == np.float32 and np.array_equal(x, y.astype(np.float32))
+                for x, y in zip(b.data, a.data)
+            )
+            continue
         assert ours == viser_way, f"{prop}: wire.apply queued {ours}, viser {viser_way}"
         got_a, got_b = getattr(a, prop), getattr(b, prop)
         if isinstance(got_a, tuple) and got_a and isinstance(got_a[0], np.ndarray):
