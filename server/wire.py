@@ -5,10 +5,15 @@ value first: ``np.allclose`` for a pose, a cast and two copies for a plot's arra
 has done its own comparison already (``Scene.draw`` sends only what moved), and that
 validation was most of the cost of drawing a frame (``benchmarks/sessions.py`` prints the
 breakdown). ``apply`` builds the same messages viser's setters build and queues them the
-same way, keeping the handle's own state in step; anything it does not know goes through
-the plain assignment. It relies on viser's message classes and handle internals (viser
-1.1): ``tests/test_lab_wire.py`` checks that every fast path queues exactly what viser's
-own setter queues, so an upgrade that changes them fails there, not in a browser.
+same way, keeping the handle's own state in step (a plot's data excepted: they go as
+float32, ``PLOT_DTYPE``); anything it does not know goes through the plain assignment. It
+relies on viser's message classes and handle internals (viser 1.1): ``tests/test_lab_wire.py``
+checks that every fast path queues exactly what viser's own setter queues, so an upgrade
+that changes them fails there, not in a browser.
+
+The rest is also about viser's costs: one wake-up of its event loop per send phase
+(``one_wakeup``), plain messages serialised directly (``_serializable``), and a broadcast
+window encoded once for all the viewers of a watch (``_shared_producer``).
 """
 
 from __future__ import annotations
