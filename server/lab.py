@@ -86,7 +86,7 @@ class LabView:
     def flush(self) -> None:
         """Send what ``render`` collected, in one ``client.atomic()`` (one wake-up of viser)."""
         pending, self._pending = self._pending, []
-        if self.closed or not pending:
+        if self.closed or not pending or wire.gone(self.client):
             return
         t0 = time.thread_time()
         with self.client.atomic():

@@ -96,6 +96,12 @@ def _deferring_atomic_end(self: AsyncMessageBuffer) -> None:
 AsyncMessageBuffer.atomic_end = _deferring_atomic_end  # type: ignore[method-assign]
 
 
+def gone(client: Any) -> bool:
+    """The client's connection has closed: viser marks its buffer done before it calls the
+    disconnect handlers, and a frame queued meanwhile would never be sent (viser warns)."""
+    return bool(client._websock_connection.get_message_buffer().done)
+
+
 def _wake(buffers: Iterable[AsyncMessageBuffer]) -> None:
     for b in buffers:
         b.message_event.set()

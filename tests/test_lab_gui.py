@@ -255,3 +255,25 @@ def test_the_readouts_build_and_draw_on_a_servers_gui_with_no_client():
         assert any(h is ro.plot_cop and prop == "data" for h, prop, _ in moving)
     finally:
         server.stop()
+
+
+def test_a_frame_drawn_as_its_tab_closes_is_dropped_without_a_warning(lab, tab):
+    """viser marks a closed connection's buffer done before the lab hears of the disconnect;
+    a frame the scheduler flushes in between is dropped, not queued (viser would warn that
+    it can never be delivered)."""
+    import warnings
+
+    view = next(v for v in lab.views.values() if v.session is tab[1])
+    buffer = view.client._websock_connection.get_message_buffer()
+    done, buffer.done = buffer.done, True  # the connection has just closed
+    try:
+        view.scene.resend()  # the next frame sends every marker again: it has something to queue
+        view.render(view.session, True)
+        before = buffer.message_counter
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            view.flush()
+        assert buffer.message_counter == before, "a frame was queued on a closed connection"
+        assert not [w for w in caught if "closed connection" in str(w.message)], caught
+    finally:
+        buffer.done = done
