@@ -14,7 +14,8 @@ is reset; the other half stay on ``coupled``.
 
 Per N it reports, from GET /api/lab/sessions sampled once a second, the lowest and median
 real-time factor and scene rate over every session and sample, the messages and bytes the
-tabs received, and the CPU of the server's processes. A count is held when every session
+tabs received, the CPU of the server's processes (CPU cores) and of the tabs themselves (tabs:
+this process, on the same cores as the server). A count is held when every session
 kept a real-time factor >= 0.97 and a scene rate >= 30 Hz in every sample. It also prints
 where a session-second of CPU goes (physics, frame assembly, scene diffing, plots and
 readouts, queueing the updates, viser's event loop serialising and sending them, the rest of
@@ -187,7 +188,7 @@ async def measure(base: str, n: int, seconds: float, proto: str, api_pid: int | 
     m0 = [c.messages for c in clients]
     b0 = sum(c.bytes for c in clients)
     c0 = {p: cpu_seconds(p) for p in pids}
-    w0, t_start = worker_cpu(base), time.monotonic()
+    w0, t_start, tabs0 = worker_cpu(base), time.monotonic(), time.process_time()
     samples = []
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -196,6 +197,7 @@ async def measure(base: str, n: int, seconds: float, proto: str, api_pid: int | 
     wall = time.monotonic() - t_start
     w1 = worker_cpu(base)
     cpu = {p: (cpu_seconds(p) - c0[p]) / wall for p in pids}
+    tabs_cores = (time.process_time() - tabs0) / wall  # this process: the headless tabs, on the same cores
     msg_rate = [(c.messages - m) / wall for c, m in zip(clients, m0, strict=True)]
     kbps = (sum(c.bytes for c in clients) - b0) / wall / 1024
     stop.set()
@@ -227,6 +229,7 @@ async def measure(base: str, n: int, seconds: float, proto: str, api_pid: int | 
         "client_msgs_per_s": statistics.median(msg_rate),
         "kib_per_s_total": kbps,
         "cpu_cores": sum(cpu.values()),
+        "tabs_cores": tabs_cores,
         "real_time_sessions": ok,
         "breakdown_ms": breakdown,
     }
@@ -272,7 +275,7 @@ def sweep(
     proto = f"viser-v{viser.__version__}"
     head = (
         f"{'N':>4} {'RTF min':>8} {'RTF med':>8} {'scene Hz min':>12} {'med':>6} "
-        f"{'msgs/s/client':>13} {'KiB/s':>8} {'CPU cores':>9} {'held':>7}"
+        f"{'msgs/s/client':>13} {'KiB/s':>8} {'CPU cores':>9} {'tabs':>5} {'held':>7}"
     )
     print(head)
     results = []
@@ -286,7 +289,7 @@ def sweep(
         print(
             f"{n:>4} {r['rtf_min']:>8.3f} {r['rtf_median']:>8.3f} {r['scene_hz_min']:>12.1f} "
             f"{r['scene_hz_median']:>6.1f} {r['client_msgs_per_s']:>13.1f} {r['kib_per_s_total']:>8.0f} "
-            f"{r['cpu_cores']:>9.2f} {r['real_time_sessions']:>3}/{n}",
+            f"{r['cpu_cores']:>9.2f} {r['tabs_cores']:>5.2f} {r['real_time_sessions']:>3}/{n}",
             flush=True,
         )
         if not quiet:
