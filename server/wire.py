@@ -146,16 +146,18 @@ def _floats(v: Any) -> bool:
     return type(v) is tuple and all(type(x) is float for x in v)
 
 
+_PLAIN = (str, bool, float)  # the scalar types viser's serialisation leaves as they are
+
+
 def _plain_dict(v: Any) -> bool:
     """A ``Dict[str, Any]`` field's value that viser leaves as it is."""
-    plain = (str, bool, float)
-    return type(v) is dict and all(type(k) is str and (type(x) in plain or _floats(x)) for k, x in v.items())
+    return type(v) is dict and all(type(k) is str and (type(x) in _PLAIN or _floats(x)) for k, x in v.items())
 
 
 def _plain_check(hint: object) -> Callable[[Any], bool] | None:
     """A test that a field's value is one viser's serialisation leaves as it is, for a
     field of type ``hint``; None for a type it may convert (int, arrays, nested messages)."""
-    if hint in (str, bool, float):
+    if hint in _PLAIN:
         return lambda v, t=hint: type(v) is t
     args = get_args(hint)
     if get_origin(hint) is tuple and args and all(a is float or a is ... for a in args):
@@ -276,8 +278,6 @@ def _caster(h, prop: str) -> Callable[[Any], Any] | None:
     costs more than the assignment), or None when ``prop`` is not a plain props field.
     The one exception is a plot's data, sent as ``PLOT_DTYPE``."""
     key = (type(h), prop)
-    if key == (GuiUplotHandle, "data"):
-        return lambda v: tuple(np.array(x, dtype=PLOT_DTYPE) for x in v)
     if key not in _casts:
         hint = getattr(h, "_prop_hints", {}).get(prop)
         dtype = next((d for d in _DTYPES if hint == npt.NDArray[d]), None)
@@ -288,6 +288,8 @@ def _caster(h, prop: str) -> Callable[[Any], Any] | None:
             _casts[key] = lambda v, d=dtype: np.array(v, dtype=d)  # a copy: the caller may reuse v
         elif getattr(hint, "__origin__", None) is tuple and len(inner) == 2 and inner[1] is ...:
             d = next((d for d in _DTYPES if inner[0] == npt.NDArray[d]), None)
+            if key == (GuiUplotHandle, "data"):
+                d = PLOT_DTYPE
             _casts[key] = None if d is None else (lambda v, d=d: tuple(np.array(x, dtype=d) for x in v))
         else:
             _casts[key] = lambda v: np.array(v) if isinstance(v, np.ndarray) else v
