@@ -142,39 +142,71 @@ SHARED_WINDOWS = 8
 _viser_producer = _infra._message_producer
 
 
-def _floats(v: Any) -> bool:
-    return type(v) is tuple and all(type(x) is float for x in v)
-
-
 _PLAIN = (str, bool, float)  # the scalar types viser's serialisation leaves as they are
+_NOT = object()  # a value ``_any`` leaves to viser's own walk
 
 
-def _plain_dict(v: Any) -> bool:
-    """A ``Dict[str, Any]`` field's value that viser leaves as it is."""
-    return type(v) is dict and all(type(k) is str and (type(x) in _PLAIN or _floats(x)) for k, x in v.items())
+def _any(v: Any, buffers: list[memoryview]) -> Any:
+    """A ``Dict[str, Any]`` field's value as viser serialises it, or ``_NOT``: a plain
+    scalar as it is, a C-contiguous array as a placeholder for its appended buffer (a plot's
+    series, an arrow's points), a tuple of those as a tuple. Anything else (ints, numpy
+    scalars, lists, nested dicts) goes to viser's walk, which may convert it."""
+    t = type(v)
+    if t in _PLAIN:
+        return v
+    if t is np.ndarray and v.flags.c_contiguous:
+        buffers.append(v.data)
+        return {"__binary_index": len(buffers) - 1, "dtype": v.dtype.str}
+    if t is tuple:
+        out = tuple(_any(x, buffers) for x in v)
+        return _NOT if any(x is _NOT for x in out) else out
+    return _NOT
 
 
-def _plain_check(hint: object) -> Callable[[Any], bool] | None:
-    """A test that a field's value is one viser's serialisation leaves as it is, for a
-    field of type ``hint``; None for a type it may convert (int, arrays, nested messages)."""
+def _plain_dict(v: Any, buffers: list[memoryview]) -> Any:
+    """A ``Dict[str, Any]`` field's value, each of its values by ``_any``; or ``_NOT`` (the
+    caller then drops the buffers appended meanwhile)."""
+    if type(v) is not dict:
+        return _NOT
+    out = {}
+    for k, x in v.items():
+        y = _any(x, buffers)
+        if y is _NOT or type(k) is not str:
+            return _NOT
+        out[k] = y
+    return out
+
+
+def _scalar(t: type) -> Callable[[Any, list[memoryview]], Any]:
+    return lambda v, buffers: v if type(v) is t else _NOT
+
+
+def _float_tuple(v: Any, buffers: list[memoryview]) -> Any:
+    return v if type(v) is tuple and all(type(x) is float for x in v) else _NOT
+
+
+def _plain_check(hint: object) -> Callable[[Any, list[memoryview]], Any] | None:
+    """The direct serialisation of a field of type ``hint``: the value as viser would make it
+    or ``_NOT``; None for a type viser's walk may convert (ints, typed arrays, nested messages)."""
     if hint in _PLAIN:
-        return lambda v, t=hint: type(v) is t
+        return _scalar(hint)  # type: ignore[arg-type]
     args = get_args(hint)
     if get_origin(hint) is tuple and args and all(a is float or a is ... for a in args):
-        return _floats
+        return _float_tuple
     if get_origin(hint) is dict and args == (str, Any):
         return _plain_dict
     return None
 
 
-_plain_fields: dict[type, tuple[tuple[str, Callable[[Any], bool]], ...] | None] = {}
+_plain_fields: dict[type, tuple[tuple[str, Callable[[Any, list[memoryview]], Any]], ...] | None] = {}
 
 
 def _serializable(message: M.Message, binary_buffers: list[memoryview]) -> dict[str, Any]:
     """``message.as_serializable_dict``, built directly when every field already holds what
-    viser would make of it (str, bool, float, tuples of floats, dicts of those): the poses,
-    visibilities, texts and markdown of a frame, most of its messages. viser's own walks the
-    type hints of every field of every message."""
+    viser would make of it (str, bool, float, tuples of floats, dicts of those and of
+    contiguous arrays): a frame's poses, visibilities, texts, markdown, arrows and plots,
+    nearly all of its messages. viser's own walks the type hints of every field of every
+    message, and every value in a dict."""
     cls = type(message)
     if cls not in _plain_fields:
         hints = get_type_hints_cached(cls)
@@ -182,8 +214,15 @@ def _serializable(message: M.Message, binary_buffers: list[memoryview]) -> dict[
         _plain_fields[cls] = None if any(c is None for _, c in checks) else checks  # type: ignore[assignment]
     fields = _plain_fields[cls]
     if fields is not None:
-        out = {n: getattr(message, n) for n, _ in fields}
-        if all(check(out[n]) for n, check in fields):
+        mark = len(binary_buffers)
+        out = {}
+        for n, convert in fields:
+            v = convert(getattr(message, n), binary_buffers)
+            if v is _NOT:
+                del binary_buffers[mark:]
+                break
+            out[n] = v
+        else:
             out["type"] = cls.__name__
             return out
     return message.as_serializable_dict(binary_buffers)

@@ -229,7 +229,7 @@ def test_a_broadcast_window_is_encoded_once_for_every_connection_as_viser_encode
     asyncio.run(go())
 
 
-def test_a_frame_s_messages_are_serialised_as_viser_serialises_them():
+def test_a_frame_s_messages_are_serialised_as_viser_serialises_them(monkeypatch):
     from viser import _messages as M
 
     plain = [  # what a frame queues: built directly
@@ -239,25 +239,41 @@ def test_a_frame_s_messages_are_serialised_as_viser_serialises_them():
         M.GuiUpdateMessage("a1b2", {"content": "<svg viewBox='0 0 4 3'></svg>"}),
         M.GuiUpdateMessage("a1b2", {"_markdown": "t = 3.19 s", "visible": True, "value": 0.5}),
         M.SceneNodeUpdateMessage("/markers/contact_left", {"text": "flat", "position": (0.0, 1.0, 2.0)}),
+        M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0), np.ones(3, np.float32))}),  # a plot
+        M.SceneNodeUpdateMessage("/force", {"points": np.zeros((1, 2, 3), np.float32)}),  # an arrow
+        M.GuiUpdateMessage("a1b2", {"data": (np.arange(2.0),), "title": "CoP", "scale": 2.0}),
     ]
     plain[1].owner = "client-3"
-    odd = [  # not plain: viser's own walk converts these (or extracts the arrays)
+    odd = [  # not plain: viser's own walk converts these (or copies the arrays)
         M.SetPositionMessage("/body", tuple(np.float32([0.1, 0.2, 0.3]))),
         M.SetOrientationMessage("/body", (1, 0, 0, 0)),
         M.SetSceneNodeVisibilityMessage("/body", np.bool_(True)),
         M.GuiUpdateMessage("a1b2", {"value": 3, "scale": np.float64(2.0)}),
-        M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0), np.ones(3))}),
-        M.SceneNodeUpdateMessage("/force", {"points": np.zeros((1, 2, 3), np.float32)}),
+        M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0), np.ones(3)), "marks": 3}),  # an int after arrays
+        M.GuiUpdateMessage("a1b2", {"data": (np.arange(6.0)[::2],)}),  # not contiguous
+        M.SceneNodeUpdateMessage("/force", {"points": np.zeros((1, 2, 3), np.float32)[:, :, :2]}),
         M.GuiUpdateMessage("a1b2", {"options": {"nested": (1.0,)}}),
     ]
-    for m in plain + odd:
-        fast_buffers: list = []
-        their_buffers: list = []
-        fast, theirs = wire._serializable(m, fast_buffers), m.as_serializable_dict(their_buffers)
-        assert fast == theirs and list(fast) == list(theirs), (m, fast, theirs)
-        assert [bytes(b) for b in fast_buffers] == [bytes(b) for b in their_buffers]
+
+    def serialised(messages, fast: bool):
+        buffers: list = []  # one window: the buffers' indices run on across its messages
+        out = [wire._serializable(m, buffers) if fast else m.as_serializable_dict(buffers) for m in messages]
+        return out, [bytes(b) for b in buffers]
+
+    for window in [[m] for m in plain + odd] + [plain + odd, odd + plain]:
+        (fast, fast_buffers), (theirs, their_buffers) = serialised(window, True), serialised(window, False)
+        assert fast == theirs and [list(d) for d in fast] == [list(d) for d in theirs], (window, fast, theirs)
+        assert fast_buffers == their_buffers
         assert msgspec.msgpack.encode(fast) == msgspec.msgpack.encode(theirs)
-    assert all(wire._plain_fields[type(m)] is not None for m in plain), "each kind has a direct path"
+
+    def walked(self, buffers=None):
+        raise AssertionError(f"viser's walk for {self}")
+
+    monkeypatch.setattr(M.Message, "as_serializable_dict", walked)
+    serialised(plain, True)  # each is built directly: viser's walk is never called
+    for m in odd:
+        with pytest.raises(AssertionError, match="viser's walk"):
+            wire._serializable(m, [])
 
 
 def test_one_wakeup_wakes_each_event_loop_once_for_a_whole_send_phase():
