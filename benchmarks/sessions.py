@@ -21,7 +21,9 @@ where a session-second of CPU goes (physics, frame assembly, scene diffing, plot
 readouts, queueing the updates, viser's event loop serialising and sending them, the rest of
 the worker process, and the API process relaying the WebSocket), and the physics-only
 ceiling: the sessions whose physics alone (a session ticked as the scheduler does, no
-viewer) would fill the machine's cores, and the ratio of the sessions held to it.
+viewer) would fill the machine's cores, and the ratio of the sessions held to it. That
+ceiling is measured twice: one session with the other cores idle, and with every core filled
+(a process per core ticking ``PER_CORE`` sessions in turn, whose caches they share).
 Not a test: the figures depend on the machine.
 """
 
@@ -31,6 +33,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import multiprocessing
 import os
 import socket
 import statistics
@@ -265,6 +268,37 @@ def physics_cost(mix: bool = True, seconds: float = RESET_EVERY, repeats: int = 
     return statistics.mean(costs)
 
 
+PER_CORE = 28  # sessions per core for the filled figure: a worker's share at 56 on 2 workers
+
+
+def _round_robin(n: int, mix: bool = True, seconds: float = RESET_EVERY) -> float:
+    """``physics_cost`` of ``n`` sessions ticked in turn, as a worker's scheduler ticks them:
+    per session, CPU seconds per sim second."""
+    from footlab.server.session import LabSession
+
+    sessions = [LabSession("bench", case="independent" if mix and i % 2 else "coupled") for i in range(n)]
+    for s in sessions:
+        s.advance(1000)
+    ticks = int(seconds * 32)
+    t = time.process_time()
+    for i in range(ticks):
+        for s in sessions:
+            if s.case == "independent" and i % int(RESET_EVERY * 32) == 0:
+                s.reset()
+            s.advance(31)
+            s.frame()
+    return (time.process_time() - t) / (ticks * 31 * sessions[0].sim.ts * n)
+
+
+def filled_physics_cost(cores: int, mix: bool = True, per_core: int = PER_CORE) -> float:
+    """The physics-only cost with the cores filled with physics: one process per core at
+    once, each ticking ``per_core`` sessions in turn. Sessions sharing a core evict each
+    other's data from its caches, and cores busy at once share the machine, as in the
+    workers; ``physics_cost`` (one session, the other cores idle) has neither."""
+    with multiprocessing.get_context("spawn").Pool(cores) as pool:
+        return statistics.mean(pool.starmap(_round_robin, [(per_core, mix)] * cores))
+
+
 def sweep(
     base: str, counts: list[int], seconds: float, pid: int | None, mix: bool = False, quiet: bool = False
 ) -> list[dict]:
@@ -415,10 +449,17 @@ def main() -> int:
         f"physics only: {cost * 1e3:.1f} ms CPU per sim second per session ({'half independent' if mix else 'coupled'}); "
         f"{cores} cores hold {ceiling:.0f} sessions' physics (the ceiling)"
     )
+    filled = cores / filled_physics_cost(cores, mix)
+    print(
+        f"physics only with every core filled ({cores} processes of {PER_CORE} sessions ticked in turn): "
+        f"{cores / filled * 1e3:.1f} ms; a ceiling of {filled:.0f} (filled)"
+    )
     if args.url:
         print(f"server {args.url}; window {args.seconds:g} s per count")
         h = held(sweep(args.url, counts, args.seconds, args.pid, mix))
-        print(f"held {h} sessions in real time: {h / ceiling:.2f} of the physics-only ceiling")
+        print(
+            f"held {h} sessions in real time: {h / ceiling:.2f} of the physics-only ceiling ({h / filled:.2f} filled)"
+        )
         return 0
     summary = []
     for w in [int(x) for x in args.workers.split(",")]:
@@ -429,9 +470,11 @@ def main() -> int:
         finally:
             proc.terminate()
             proc.wait(20)
-    print("\nlab workers  sessions held in real time  of the physics-only ceiling   (goal: >= 40, >= 0.6)")
+    print(
+        "\nlab workers  sessions held in real time  of the physics-only ceiling  (filled)  (goal: >= 40, >= 0.6)"
+    )
     for w, h in summary:
-        print(f"{w:>11}  {h:>26}  {h / ceiling:>26.2f}")
+        print(f"{w:>11}  {h:>26}  {h / ceiling:>26.2f}  {h / filled:>8.2f}")
     return 0
 
 
