@@ -400,8 +400,15 @@ async def presenter(base: str, n: int, seconds: float, proto: str) -> dict:
 
 
 def held(results: list[dict]) -> int:
-    """The largest count of which every session ran in real time (0 if none)."""
-    return max((r["n"] for r in results if r["real_time_sessions"] == r["n"]), default=0)
+    """The largest count of which every session ran in real time, with every smaller count
+    tried held too (0 if none): near the limit a count may hold after a smaller one did not,
+    with the machine's second, and the figure is the one that held all the way up."""
+    out = 0
+    for r in sorted(results, key=lambda r: r["n"]):
+        if r["real_time_sessions"] != r["n"]:
+            break
+        out = r["n"]
+    return out
 
 
 def main() -> int:
