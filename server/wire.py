@@ -143,7 +143,7 @@ _viser_producer = _infra._message_producer
 
 
 _PLAIN = (str, bool, float)  # the scalar types viser's serialisation leaves as they are
-_NOT = object()  # a value ``_any`` leaves to viser's own walk
+_NOT = object()  # a value left to viser's own walk
 
 
 def _any(v: Any, buffers: list[memoryview]) -> Any:
