@@ -12,8 +12,9 @@ checks that every fast path queues exactly what viser's own setter queues, so an
 that changes them fails there, not in a browser.
 
 The rest is also about viser's costs: one wake-up of its event loop per send phase
-(``one_wakeup``), plain messages serialised directly (``_serializable``), and a broadcast
-window encoded once for all the viewers of a watch (``_shared_producer``).
+(``one_wakeup``), plain messages serialised directly (``_serializable``), a window sent as
+soon as its messages are in (``windows``), and a broadcast window encoded once for all the
+viewers of a watch (``_shared_producer``).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import asyncio
 import contextlib
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import AsyncGenerator, Callable, Iterable, Iterator, Sequence
 from typing import Any, get_args, get_origin
 
 import msgspec
@@ -278,10 +279,59 @@ def window_bytes(
     return data
 
 
+def windows(
+    buffer: AsyncMessageBuffer, client_id: int, backlog_done_message: M.Message | None = None
+) -> AsyncGenerator[list[M.Message], None]:
+    """viser's ``buffer.window_generator`` without its pauses: the same windows (a
+    connection's backlog, then its end-of-replay marker, then what is pushed; never inside
+    an ``atomic()`` block; at most ``max_window_size`` messages; the consumption cursor kept
+    for the garbage collector of a broadcast buffer), each yielded as soon as its messages
+    are in. viser's waits 1/60 s after a window and again after each wake-up, to gather the
+    messages pushed one by one; the lab's frames arrive whole in one ``atomic()`` block, so
+    that pause only delayed each frame, by up to a frame, and its timers and waits were a
+    good part of the event loop's work per window. The backlog's end is taken now, as viser's."""
+    return _window_loop(buffer, client_id, buffer.message_counter - 1, backlog_done_message)
+
+
+async def _window_loop(
+    buffer: AsyncMessageBuffer, client_id: int, backlog_last_id: int, marker: M.Message | None
+) -> AsyncGenerator[list[M.Message], None]:
+    last = -1
+    buffer.generator_cursors[client_id] = last
+    try:
+        while not buffer.done:
+            window: list[M.Message] = []
+            newest = buffer.message_counter - 1
+            if marker is not None:  # the marker goes right after the backlog
+                newest = min(newest, backlog_last_id)
+            while last < newest and len(window) < buffer.max_window_size and buffer.atomic_counter == 0:
+                last += 1
+                if buffer.persistent_messages:
+                    message = buffer.message_from_id.get(last)
+                else:
+                    with buffer.buffer_lock:
+                        message = buffer.pop_message_locked(last)
+                if message is not None and message.excluded_self_client != client_id:
+                    window.append(message)
+            buffer.generator_cursors[client_id] = last
+            if marker is not None and last >= backlog_last_id and buffer.atomic_counter == 0:
+                window.append(marker)
+                marker = None
+            if window:
+                yield window
+            elif buffer.atomic_counter or last >= buffer.message_counter - 1:
+                # Nothing to send yet: a push or the end of an atomic() block sets the event,
+                # always on this loop (LoopSideEvent), so none is missed between wait and clear.
+                await buffer.message_event.wait()
+                buffer.message_event.clear()
+    finally:
+        buffer.generator_cursors.pop(client_id, None)  # a departed client holds no GC floor
+
+
 async def _shared_producer(
     websocket: Any, buffer: AsyncMessageBuffer, client_id: int, backlog_done_message: M.Message | None = None
 ) -> None:
-    window_generator = buffer.window_generator(client_id, backlog_done_message=backlog_done_message)
+    window_generator = windows(buffer, client_id, backlog_done_message)
     zstd = zstandard.ZstdCompressor(level=1)
     try:
         while not buffer.done:
@@ -291,7 +341,7 @@ async def _shared_producer(
                 break
             await websocket.send(window_bytes(buffer, outgoing, zstd))
     finally:
-        await window_generator.aclose()  # as viser's: its cursor and flush waiter go now
+        await window_generator.aclose()  # as viser's: its cursor goes now
 
 
 _infra._message_producer = _shared_producer

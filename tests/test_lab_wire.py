@@ -338,3 +338,78 @@ def test_one_wakeup_wakes_each_event_loop_once_for_a_whole_send_phase():
             r.join(5)
         for loop in loops:
             loop.close()
+
+
+def test_windows_are_viser_s_windows_sent_without_its_pauses():
+    """``wire.windows`` yields what viser's ``window_generator`` yields, for a client's own
+    buffer and a broadcast one: the backlog, then the end-of-replay marker, never a message
+    excluded for that client, nothing inside an ``atomic()`` block, at most
+    ``max_window_size`` messages; it ends when the buffer is done, and drops its cursor.
+    Unlike viser's, a window is ready as soon as its messages are in (no timer)."""
+    import asyncio
+
+    from viser import _messages as M
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    def pos(i: int, excluded: int | None = None) -> M.Message:
+        m = M.SetPositionMessage(f"/n{i % 150}", (float(i), 0.0, 0.0))
+        m.excluded_self_client = excluded
+        return m
+
+    def names(window) -> list:
+        return [(type(m).__name__, getattr(m, "name", None), getattr(m, "position", None)) for m in window]
+
+    async def ready(task: asyncio.Task, turns: int = 20) -> bool:
+        for _ in range(turns):  # loop turns only: a timer would not fire in them
+            if task.done():
+                return True
+            await asyncio.sleep(0)
+        return task.done()
+
+    async def script(buffer: AsyncMessageBuffer, gen, theirs: bool) -> list:
+        got = []
+
+        async def next_window(*pushed: M.Message) -> list:
+            task = asyncio.ensure_future(gen.__anext__())
+            if pushed:  # pushed while the generator waits for them
+                assert not await ready(task)
+                for m in pushed:
+                    buffer.push(m)
+            if not theirs:
+                assert await ready(task), "a window waits for a timer"
+            return names(await task)
+
+        got.append(await next_window())  # the backlog, then the marker
+        got.append(await next_window(pos(3, excluded=7), pos(4)))  # the excluded one left out
+        buffer.atomic_start()
+        buffer.push(pos(5))
+        task = asyncio.ensure_future(gen.__anext__())
+        assert not await ready(task), "a window inside an atomic() block"
+        buffer.atomic_end()
+        got.append(names(await task))
+        for i in range(6, 136):  # more than a window holds
+            buffer.push(pos(i))
+        got.append(await next_window())
+        got.append(await next_window())
+        buffer.set_done()
+        with pytest.raises(StopAsyncIteration):
+            await gen.__anext__()
+        await gen.aclose()
+        assert 7 not in buffer.generator_cursors, "a departed client holds the GC floor"
+        return got
+
+    async def both(persistent: bool) -> tuple[list, list]:
+        out = []
+        for theirs in (False, True):
+            buffer = AsyncMessageBuffer(asyncio.get_running_loop(), persistent_messages=persistent)
+            buffer.push(pos(1))
+            buffer.push(pos(2))
+            marker = M.ReplayDoneMessage()
+            gen = buffer.window_generator(7, marker) if theirs else wire.windows(buffer, 7, marker)
+            out.append(await script(buffer, gen, theirs))
+        return out[0], out[1]
+
+    for persistent in (False, True):
+        ours, theirs = asyncio.run(both(persistent))
+        assert ours == theirs, (persistent, ours, theirs)
+        assert [len(w) for w in ours] == [3, 1, 1, 128, 2]
