@@ -328,11 +328,24 @@ async def _window_loop(
         buffer.generator_cursors.pop(client_id, None)  # a departed client holds no GC floor
 
 
+_compressors = threading.local()
+
+
+def _compressor() -> zstandard.ZstdCompressor:
+    """viser's zstd compressor (level 1), one per thread, not one per connection: every
+    producer of an event loop runs on its thread, one at a time, and one compressor's state
+    stays in the core's caches where a hundred connections' states would evict each other."""
+    z = getattr(_compressors, "zstd", None)
+    if z is None:
+        z = _compressors.zstd = zstandard.ZstdCompressor(level=1)
+    return z
+
+
 async def _shared_producer(
     websocket: Any, buffer: AsyncMessageBuffer, client_id: int, backlog_done_message: M.Message | None = None
 ) -> None:
     window_generator = windows(buffer, client_id, backlog_done_message)
-    zstd = zstandard.ZstdCompressor(level=1)
+    zstd = _compressor()
     try:
         while not buffer.done:
             try:

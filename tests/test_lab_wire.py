@@ -413,3 +413,16 @@ def test_windows_are_viser_s_windows_sent_without_its_pauses():
         ours, theirs = asyncio.run(both(persistent))
         assert ours == theirs, (persistent, ours, theirs)
         assert [len(w) for w in ours] == [3, 1, 1, 128, 2]
+
+
+def test_the_zstd_compressor_is_one_per_thread():
+    """Every producer of an event loop compresses with its thread's one compressor (their
+    calls never overlap); another thread, another loop, gets its own."""
+    import threading
+
+    other: list = []
+    t = threading.Thread(target=lambda: other.append(wire._compressor()))
+    t.start()
+    t.join()
+    assert wire._compressor() is wire._compressor()
+    assert other[0] is not wire._compressor()
