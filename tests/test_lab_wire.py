@@ -409,10 +409,22 @@ def test_windows_are_viser_s_windows_sent_without_its_pauses():
             out.append(await script(buffer, gen, theirs))
         return out[0], out[1]
 
+    async def cancelled() -> None:  # a tab closed while its producer waits: viser cancels it
+        buffer = AsyncMessageBuffer(asyncio.get_running_loop(), persistent_messages=True)
+        gen = wire.windows(buffer, 9)
+        task = asyncio.ensure_future(gen.__anext__())
+        assert not await ready(task) and 9 in buffer.generator_cursors
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        await gen.aclose()
+        assert 9 not in buffer.generator_cursors, "a cancelled client holds the GC floor"
+
     for persistent in (False, True):
         ours, theirs = asyncio.run(both(persistent))
         assert ours == theirs, (persistent, ours, theirs)
         assert [len(w) for w in ours] == [3, 1, 1, 128, 2]
+    asyncio.run(cancelled())
 
 
 def test_the_zstd_compressor_is_one_per_thread():
