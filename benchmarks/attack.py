@@ -140,7 +140,7 @@ async def widget(url: str, proto: str, label: str) -> str:
         await ws.send(sessions.HELLO)
         async for m in ws:
             if isinstance(m, bytes):
-                for msg in sessions.decode(m):
+                for msg in sessions.window_messages(m):
                     if (msg.get("props") or {}).get("label") == label:
                         return msg["uuid"]
     raise RuntimeError(f"no widget {label!r}")

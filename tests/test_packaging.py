@@ -149,3 +149,38 @@ def test_import_footlab_is_light():
         "assert 'footlab.sim.params' in sys.modules"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_the_benchmarks_use_only_names_their_helper_modules_define():
+    """Every ``module.name`` a benchmark script reads from another benchmark script it imports
+    (``sessions``, ``mujoco``...) exists there: the benchmarks run outside the suite, and a
+    renamed helper would otherwise break one unnoticed (``attack.py`` called a removed
+    ``sessions.decode``)."""
+    import ast
+    import importlib.util
+
+    bench = ROOT / "benchmarks"
+    defined = {}
+    for path in bench.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        names = {
+            n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+        }
+        for n in ast.walk(tree):
+            if isinstance(n, (ast.Import, ast.ImportFrom)):
+                names |= {(a.asname or a.name).split(".")[0] for a in n.names}
+            elif isinstance(n, ast.Assign):
+                names |= {t.id for t in n.targets if isinstance(t, ast.Name)}
+            elif isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name):
+                names.add(n.target.id)
+        defined[path.stem] = names
+    missing = []
+    for path in bench.glob("*.py"):
+        tree = ast.parse(path.read_text())
+        local = {a.asname or a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        helpers = {m for m in local & set(defined) if importlib.util.find_spec(m) is None}  # not mujoco
+        for n in ast.walk(tree):
+            if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name) and n.value.id in helpers:
+                if n.attr not in defined[n.value.id]:
+                    missing.append(f"{path.name}: {n.value.id}.{n.attr}")
+    assert not missing, missing
