@@ -289,7 +289,9 @@ def windows(
     are in. viser's waits 1/60 s after a window and again after each wake-up, to gather the
     messages pushed one by one; the lab's frames arrive whole in one ``atomic()`` block, so
     that pause only delayed each frame, by up to a frame, and its timers and waits were a
-    good part of the event loop's work per window. The backlog's end is taken now, as viser's."""
+    good part of the event loop's work per window. Messages pushed one by one, outside an
+    ``atomic()`` block (a GUI callback's), may now go a window each; viser's ``flush()``
+    has nothing left to cut short. The backlog's end is taken now, as viser's."""
     return _window_loop(buffer, client_id, buffer.message_counter - 1, backlog_done_message)
 
 
