@@ -22,8 +22,9 @@ readouts, queueing the updates, viser's event loop serialising and sending them,
 the worker process, and the API process relaying the WebSocket), and the physics-only
 ceiling: the sessions whose physics alone (a session ticked as the scheduler does, no
 viewer) would fill the machine's cores, and the ratio of the sessions held to it. That
-ceiling is measured twice: one session with the other cores idle, and with every core filled
-(a process per core ticking ``PER_CORE`` sessions in turn, whose caches they share).
+ceiling is measured two ways: one session with the other cores idle, and with every core filled
+(a process per core ticking ``PER_CORE`` sessions in turn, whose caches they share); both
+before and after the sweeps, the ratios using the higher of each (the conservative one).
 Not a test: the figures depend on the machine.
 """
 
@@ -299,6 +300,26 @@ def filled_physics_cost(cores: int, mix: bool = True, per_core: int = PER_CORE) 
         return statistics.mean(pool.starmap(_round_robin, [(per_core, mix)] * cores))
 
 
+def physics_ceilings(cores: int, mix: bool) -> tuple[float, float]:
+    """(one-session ceiling, filled ceiling) in sessions, measured now and printed."""
+    cost, filled = physics_cost(mix), filled_physics_cost(cores, mix)
+    print(
+        f"physics only: {cost * 1e3:.1f} ms CPU per sim second per session ({'half independent' if mix else 'coupled'}); "
+        f"{cores} cores hold {cores / cost:.0f} sessions' physics (the ceiling); with every core filled "
+        f"({cores} processes of {PER_CORE} sessions ticked in turn): {filled * 1e3:.1f} ms, {cores / filled:.0f}",
+        flush=True,
+    )
+    return cores / cost, cores / filled
+
+
+def _best(before: tuple[float, float], after: tuple[float, float]) -> tuple[float, float]:
+    """The higher of each ceiling measured before and after the sweeps: the machine's speed
+    moves within a run, and the faster measure gives the lower, conservative ratio."""
+    ceiling, filled = max(before[0], after[0]), max(before[1], after[1])
+    print(f"ceilings, the higher of before and after: {ceiling:.0f} sessions, {filled:.0f} filled")
+    return ceiling, filled
+
+
 def sweep(
     base: str, counts: list[int], seconds: float, pid: int | None, mix: bool = False, quiet: bool = False
 ) -> list[dict]:
@@ -449,21 +470,12 @@ def main() -> int:
                 proc.terminate()
                 proc.wait(20)
         return 0
-    cost = physics_cost(mix)
     cores = len(os.sched_getaffinity(0))
-    ceiling = cores / cost
-    print(
-        f"physics only: {cost * 1e3:.1f} ms CPU per sim second per session ({'half independent' if mix else 'coupled'}); "
-        f"{cores} cores hold {ceiling:.0f} sessions' physics (the ceiling)"
-    )
-    filled = cores / filled_physics_cost(cores, mix)
-    print(
-        f"physics only with every core filled ({cores} processes of {PER_CORE} sessions ticked in turn): "
-        f"{cores / filled * 1e3:.1f} ms; a ceiling of {filled:.0f} (filled)"
-    )
+    ceilings = physics_ceilings(cores, mix)
     if args.url:
         print(f"server {args.url}; window {args.seconds:g} s per count")
         h = held(sweep(args.url, counts, args.seconds, args.pid, mix))
+        ceiling, filled = _best(ceilings, physics_ceilings(cores, mix))
         print(
             f"held {h} sessions in real time: {h / ceiling:.2f} of the physics-only ceiling ({h / filled:.2f} filled)"
         )
@@ -477,6 +489,7 @@ def main() -> int:
         finally:
             proc.terminate()
             proc.wait(20)
+    ceiling, filled = _best(ceilings, physics_ceilings(cores, mix))
     print(
         "\nlab workers  sessions held in real time  of the physics-only ceiling  (filled)  (goal: >= 40, >= 0.6)"
     )
