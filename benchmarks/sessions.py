@@ -432,6 +432,11 @@ def held(results: list[dict]) -> int:
     return out
 
 
+def largest(results: list[dict]) -> int:
+    """The largest count of which every session ran in real time, whatever the smaller ones did."""
+    return max((r["n"] for r in results if r["real_time_sessions"] == r["n"]), default=0)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--url", help="a running footlab serve (default: start one per --workers)")
@@ -485,16 +490,21 @@ def main() -> int:
         base, proc = serve(w, max(counts))
         try:
             print(f"\n--lab-workers {w}: server {base}; window {args.seconds:g} s per count")
-            summary.append((w, held(sweep(base, counts, args.seconds, proc.pid, mix))))
+            results = sweep(base, counts, args.seconds, proc.pid, mix)
+            summary.append((w, held(results), largest(results)))
         finally:
             proc.terminate()
             proc.wait(20)
     ceiling, filled = _best(ceilings, physics_ceilings(cores, mix))
     print(
         "\nlab workers  sessions held in real time  of the physics-only ceiling  (filled)  (goal: >= 40, >= 0.6)"
+        "\n             (every smaller count held too; in brackets the largest count held)"
     )
-    for w, h in summary:
-        print(f"{w:>11}  {h:>26}  {h / ceiling:>26.2f}  {h / filled:>8.2f}")
+    for w, h, top in summary:
+        print(
+            f"{w:>11}  {f'{h} ({top})':>26}  {f'{h / ceiling:.2f} ({top / ceiling:.2f})':>26}"
+            f"  {f'{h / filled:.2f} ({top / filled:.2f})':>8}"
+        )
     return 0
 
 
