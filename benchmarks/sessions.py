@@ -245,39 +245,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def physics_cost(mix: bool = True, seconds: float = RESET_EVERY, repeats: int = 3) -> float:
-    """CPU seconds one session's physics and sampling take per sim second, ticked as the
-    scheduler does (32 ticks a second, a frame each), no viewer; over the benchmark's mix.
-    Each case is the median of ``repeats`` runs of one Reset cycle: a single run moves with
-    the machine's load, and the ceiling with it."""
-    from footlab.server.session import LabSession
-
-    costs = []
-    for case in ("coupled", "independent") if mix else ("coupled",):
-        runs = []
-        for _ in range(repeats):
-            s = LabSession("bench", case=case)
-            s.advance(1000)
-            t = time.process_time()
-            for i in range(int(seconds * 32)):
-                if case == "independent" and i % int(RESET_EVERY * 32) == 0:  # as the tabs press Reset
-                    s.reset()
-                s.advance(31)
-                s.frame()
-            runs.append((time.process_time() - t) / (seconds * 32 * 31 * s.sim.ts))
-        costs.append(statistics.median(runs))
-    return statistics.mean(costs)
-
-
-PER_CORE = 28  # sessions per core for the filled figure: a worker's share at 56 on 2 workers
-
-
-def _round_robin(n: int, mix: bool = True, seconds: float = RESET_EVERY) -> float:
-    """``physics_cost`` of ``n`` sessions ticked in turn, as a worker's scheduler ticks them:
-    per session, CPU seconds per sim second."""
-    from footlab.server.session import LabSession
-
-    sessions = [LabSession("bench", case="independent" if mix and i % 2 else "coupled") for i in range(n)]
+def _ticked(sessions: list, seconds: float = RESET_EVERY) -> float:
+    """CPU seconds per session per sim second of ``sessions`` (after a second of stance)
+    ticked in turn as the scheduler ticks them: 32 ticks a second, a frame each, no viewer;
+    case independent reset every ``RESET_EVERY`` s, as the tabs press Reset."""
     for s in sessions:
         s.advance(1000)
     ticks = int(seconds * 32)
@@ -288,7 +259,32 @@ def _round_robin(n: int, mix: bool = True, seconds: float = RESET_EVERY) -> floa
                 s.reset()
             s.advance(31)
             s.frame()
-    return (time.process_time() - t) / (ticks * 31 * sessions[0].sim.ts * n)
+    return (time.process_time() - t) / (ticks * 31 * sessions[0].sim.ts * len(sessions))
+
+
+def physics_cost(mix: bool = True, seconds: float = RESET_EVERY, repeats: int = 3) -> float:
+    """CPU seconds one session's physics and sampling take per sim second (``_ticked``),
+    over the benchmark's mix. Each case is the median of ``repeats`` runs of one Reset
+    cycle: a single run moves with the machine's load, and the ceiling with it."""
+    from footlab.server.session import LabSession
+
+    cases = ("coupled", "independent") if mix else ("coupled",)
+    return statistics.mean(
+        statistics.median(_ticked([LabSession("bench", case=case)], seconds) for _ in range(repeats))
+        for case in cases
+    )
+
+
+PER_CORE = 28  # sessions per core for the filled figure: a worker's share at 56 on 2 workers
+
+
+def _round_robin(n: int, mix: bool = True) -> float:
+    """``_ticked`` for ``n`` sessions, half of them independent with ``mix``."""
+    from footlab.server.session import LabSession
+
+    return _ticked(
+        [LabSession("bench", case="independent" if mix and i % 2 else "coupled") for i in range(n)]
+    )
 
 
 def filled_physics_cost(cores: int, mix: bool = True, per_core: int = PER_CORE) -> float:
