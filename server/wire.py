@@ -186,7 +186,7 @@ def _float_tuple(v: Any, buffers: list[memoryview]) -> Any:
     return v if type(v) is tuple and all(type(x) is float for x in v) else _NOT
 
 
-def _plain_check(hint: object) -> Callable[[Any, list[memoryview]], Any] | None:
+def _direct(hint: object) -> Callable[[Any, list[memoryview]], Any] | None:
     """The direct serialisation of a field of type ``hint``: the value as viser would make it
     or ``_NOT``; None for a type viser's walk may convert (ints, typed arrays, nested messages)."""
     if hint in _PLAIN:
@@ -211,8 +211,8 @@ def _serializable(message: M.Message, binary_buffers: list[memoryview]) -> dict[
     cls = type(message)
     if cls not in _plain_fields:
         hints = get_type_hints_cached(cls)
-        checks = tuple((n, _plain_check(hints[n])) for n in wire_field_names(cls))
-        _plain_fields[cls] = None if any(c is None for _, c in checks) else checks  # type: ignore[assignment]
+        converters = tuple((n, _direct(hints[n])) for n in wire_field_names(cls))
+        _plain_fields[cls] = None if any(c is None for _, c in converters) else converters  # type: ignore[assignment]
     fields = _plain_fields[cls]
     if fields is not None:
         mark = len(binary_buffers)

@@ -153,9 +153,9 @@ def test_import_footlab_is_light():
 
 def test_the_benchmarks_use_only_names_their_helper_modules_define():
     """Every ``module.name`` a benchmark script reads from another benchmark script it imports
-    (``sessions``, ``mujoco``...) exists there: the benchmarks run outside the suite, and a
-    renamed helper would otherwise break one unnoticed (``attack.py`` called a removed
-    ``sessions.decode``)."""
+    (``sessions``; not an installed package of the same name, such as ``mujoco``) exists
+    there: the benchmarks run outside the suite, and a renamed helper would otherwise break
+    one unnoticed (``attack.py`` called a removed ``sessions.decode``)."""
     import ast
     import importlib.util
 
