@@ -257,6 +257,52 @@ def test_the_readouts_build_and_draw_on_a_servers_gui_with_no_client():
         server.stop()
 
 
+def test_each_plot_gets_its_series_thinned_and_scaled_and_its_range_from_every_sample():
+    """What the plots are sent (as the wire casts it), against the session's own window
+    through ``decimate`` and ``extent``."""
+    import viser
+
+    from footlab.server import wire
+    from footlab.server.plots import decimate, extent
+    from footlab.server.readouts import PLOT_POINTS, Readouts
+    from footlab.server.session import SAMPLE_DT
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        s = LabSession("plots")
+        ro = Readouts(server.gui, s)
+        thinned = 0
+        for i in range(4):  # to 14 s: the window full and thinned; a push moves the ranges
+            if i == 2:
+                s.push(40.0)
+            for _ in range(112):  # 3.5 s in the scheduler's ticks (a plot sample per tick at most)
+                s.advance(int(round(1 / 32 / s.sim.ts)))
+            ops: list = []
+            ro.draw(s, s.frame(), ops.append)
+            sent = {id(h): v for h, prop, v in ops if prop == "data"}
+            p = s.plots()
+            plots = (
+                (ro.plot_cop, 1e3, ("cop_left", "cop_right", "cop_joint"), "cop"),
+                (ro.plot_tau, 1.0, ("tau_left", "tau_right"), "tau"),
+                (ro.plot_theta, 1e3, ("theta",), "theta"),
+            )
+            for handle, scale, names, key in plots:
+                ys = tuple(p[n] * scale for n in names)
+                want = decimate(p["t"], ys, PLOT_POINTS, SAMPLE_DT)
+                got = wire._caster(handle, "data")(sent[id(handle)])  # as it goes out
+                assert len(got) == len(want) and len(want[0]) <= PLOT_POINTS + 1
+                thinned += len(want[0]) < len(p["t"])
+                for g, w in zip(got, want):
+                    assert g.dtype == np.float32 and g.flags.c_contiguous
+                    assert np.array_equal(g, w.astype(np.float32), equal_nan=True)
+                lo, hi = extent(*ys)
+                ax = ro._axes[key]
+                assert ax.lo <= lo and hi <= ax.hi, f"{key}: [{lo}, {hi}] outside [{ax.lo}, {ax.hi}]"
+        assert thinned, "the window was never thinned: the test did not reach decimation"
+    finally:
+        server.stop()
+
+
 def test_a_frame_drawn_as_its_tab_closes_is_dropped_without_a_warning(lab, tab):
     """viser marks a closed connection's buffer done before the lab hears of the disconnect;
     a frame the scheduler flushes in between is dropped, not queued (viser would warn that
