@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import html
 import logging
+from collections.abc import Awaitable, Callable
+from functools import partial
 from urllib.parse import urlsplit
 
 import anyio
@@ -48,6 +50,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from footlab.server.connections import FULL_PATH, SESSION_PATH, VIEWER_PATH, close_reason, origin_segment
 from footlab.server.labcluster import LabCluster, LabFull, NoSuchSession
+from footlab.server.relay import RAW, connect
 from footlab.server.throttle import Throttle
 
 log = logging.getLogger("footlab.proxy")
@@ -253,24 +256,41 @@ async def watch_ws(websocket: WebSocket, sid: str) -> None:
 
 
 async def relay(websocket: WebSocket, url: str) -> None:
-    """Connect ``url`` with the browser's subprotocols, accept the browser, pipe both ways."""
+    """Connect ``url`` with the browser's subprotocols, accept the browser, pipe both ways.
+    Under ``footlab serve`` the worker's frames go to the browser's socket as they are
+    (``server.relay``); under another server, through websockets and ASGI."""
     offered = list(websocket.scope.get("subprotocols") or [])
+    raw = (websocket.scope.get("extensions") or {}).get(RAW)
     try:
-        upstream = await websockets.connect(
-            url,
-            subprotocols=offered or None,
-            max_size=None,  # viser sends its whole scene at once
-            max_queue=None,  # never stop reading: the closing handshake must not wait behind frames
-            compression=None,
-            open_timeout=TIMEOUT,
-            ping_interval=None,  # loopback; the browser side is watched by uvicorn's pings
-        )
+        if raw is not None:
+            upstream = await connect(url, offered, TIMEOUT)
+        else:
+            upstream = await websockets.connect(
+                url,
+                subprotocols=offered or None,
+                max_size=None,  # viser sends its whole scene at once
+                max_queue=None,  # never stop reading: the closing handshake must not wait behind frames
+                compression=None,
+                open_timeout=TIMEOUT,
+                ping_interval=None,  # loopback; the browser side is watched by uvicorn's pings
+            )
     except (OSError, websockets.InvalidHandshake, websockets.InvalidURI, TimeoutError) as e:
         log.warning("lab proxy: cannot reach the lab websocket: %s", e)
         await _refuse(websocket, INTERNAL, "the lab server did not answer")
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
-    await pipe(websocket, upstream)
+    if raw is not None:
+        await pipe(websocket, upstream, partial(upstream.forward, raw["transport"]))
+        return
+
+    async def frames() -> None:
+        async for data in upstream:
+            if isinstance(data, bytes):
+                await websocket.send_bytes(data)
+            else:
+                await websocket.send_text(data)
+
+    await pipe(websocket, upstream, frames)
 
 
 async def _refuse(websocket: WebSocket, code: int, reason: str) -> None:
@@ -281,10 +301,10 @@ async def _refuse(websocket: WebSocket, code: int, reason: str) -> None:
     await websocket.close(code=code, reason=close_reason(reason))
 
 
-async def pipe(websocket: WebSocket, upstream) -> None:
-    """Forward frames both ways until either side closes; then close the other side with
-    the same code and reason (or say why the proxy closed it). The upstream is closed even
-    if the app is cancelled."""
+async def pipe(websocket: WebSocket, upstream, lab_frames: Callable[[], Awaitable[None]]) -> None:
+    """Forward frames both ways (the lab's by ``lab_frames``, until the lab closes) until
+    either side closes; then close the other side with the same code and reason (or say why
+    the proxy closed it). The upstream is closed even if the app is cancelled."""
     lost = (websockets.ConnectionClosed, WebSocketDisconnect, OSError)
     ours: tuple[int, str] | None = None  # a close the proxy decided on: (code, reason)
     throttle = Throttle(upstream.send)  # GUI and camera updates coalesced, within a budget
@@ -319,11 +339,7 @@ async def pipe(websocket: WebSocket, upstream) -> None:
 
         async def lab_to_browser() -> None:
             try:
-                async for data in upstream:
-                    if isinstance(data, bytes):
-                        await websocket.send_bytes(data)
-                    else:
-                        await websocket.send_text(data)
+                await lab_frames()
             except lost:
                 pass
             finally:

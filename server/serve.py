@@ -35,6 +35,7 @@ from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 from footlab.server.labcluster import LabConfig
 from footlab.server.labworker import Endpoint
 from footlab.server.proxy import MAX_MESSAGE
+from footlab.server.relay import LabWebSocketProtocol
 from footlab.sim.checks import FootlabError
 
 REQUEST_TIMEOUT = 10.0  # s for a request's headers and body to arrive
@@ -191,6 +192,7 @@ def uvicorn_options(settings: ServeSettings) -> dict:
         host=settings.host,
         port=settings.port,
         http=RequestTimeoutProtocol,
+        ws=LabWebSocketProtocol,  # lends the browser's socket to the lab's relay (server.relay)
         # WebSocket pings every 2 s, 3 s to answer: a lab tab whose network vanished (no close
         # frame) is dropped, and its session freed, within 5 s. No permessage-deflate: viser
         # zstd-compresses its messages' structure itself and the rest is float arrays.

@@ -10,6 +10,8 @@ from contextlib import contextmanager
 
 import uvicorn
 
+from footlab.server.relay import LabWebSocketProtocol
+
 
 def free_port() -> int:
     with socket.socket() as s:
@@ -20,7 +22,8 @@ def free_port() -> int:
 @contextmanager
 def live_server(app, timeout: float = 20.0, **options):
     """Yield the base URL (http://127.0.0.1:PORT) while uvicorn serves ``app`` (lifespan
-    included); stop it on exit. ``options`` override uvicorn's settings."""
+    included); stop it on exit. ``options`` override uvicorn's settings (``ws="websockets-sansio"``:
+    uvicorn's own WebSocket protocol, so the proxy relays through ASGI)."""
     port = free_port()
     config = uvicorn.Config(
         app,
@@ -30,6 +33,7 @@ def live_server(app, timeout: float = 20.0, **options):
             "log_level": "warning",
             "ws_ping_interval": 2.0,
             "ws_ping_timeout": 3.0,
+            "ws": LabWebSocketProtocol,  # as footlab serve runs it: the lab's raw relay
             **options,
         },
     )

@@ -19,6 +19,7 @@ from lab_client import hello, wait_for
 from live_server import free_port, live_server
 
 import footlab.server.proxy as proxy
+from footlab.server import relay
 from footlab.server.app import create_app
 from footlab.server.labcluster import LabConfig
 from footlab.server.labworker import TOKEN_HEADER, Endpoint
@@ -56,11 +57,15 @@ async def closed(ws, timeout: float = 10.0):
     return e.value.rcvd
 
 
-@pytest.fixture(scope="module")
-def lab2():
-    """(base URL, app): the app with an in-process lab of 2 places, under uvicorn."""
+@pytest.fixture(scope="module", params=["raw", "asgi"])
+def lab2(request):
+    """(base URL, app): the app with an in-process lab of 2 places, under uvicorn: with
+    footlab serve's WebSocket protocol (the worker's frames relayed as they are), and with
+    uvicorn's own (relayed through ASGI). Every test here runs on both."""
     app = create_app(lab=LabConfig(max_sessions=2), allowed_origins=["http://teacher.example"])
-    with live_server(app) as base:
+    opts = {} if request.param == "raw" else {"ws": "websockets-sansio"}
+    with live_server(app, **opts) as base:
+        app.state.relay = request.param
         yield base, app
 
 
@@ -137,6 +142,31 @@ def test_a_session_opens_runs_and_is_freed_when_its_tab_closes(lab2):
         assert await asyncio.to_thread(wait_for, lambda: sessions(base)["count"] == 0, 5.0)
 
     asyncio.run(go())
+
+
+def test_the_relay_in_use_carries_the_whole_scene(lab2, monkeypatch):
+    """Under footlab serve's protocol the frames go through ``relay.Upstream`` (and only
+    then); either way the tab gets its GUI and a moving scene."""
+    base, app = lab2
+    forwards = []
+    real = relay.Upstream.forward
+
+    async def counted(self, sink):
+        forwards.append(sink)
+        await real(self, sink)
+
+    monkeypatch.setattr(relay.Upstream, "forward", counted)
+
+    async def go():
+        ws = await viser_client(base)
+        got: list = []
+        async with asyncio.timeout(10):
+            while not (says(got, "Controller case") and says(got, "SetPositionMessage")):
+                got.append(await ws.recv())
+        await ws.close()
+
+    asyncio.run(go())
+    assert len(forwards) == (1 if app.state.relay == "raw" else 0)
 
 
 def test_a_version_mismatch_close_reaches_the_browser(lab2):

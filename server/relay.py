@@ -1,0 +1,261 @@
+"""The lab's WebSocket frames from a worker copied to the browser's socket as they are.
+
+A worker's viser server sends server frames (unmasked), byte for byte what the browser must
+receive. ``proxy.pipe`` used to read each one with websockets' client and frame it again
+for the browser through ASGI: two parsers, two framings and a task switch per frame in the
+API process (``benchmarks/sessions.py`` prints that process's share as "proxy").
+``footlab serve``'s WebSocket protocol (``LabWebSocketProtocol``) lends the browser's socket
+to the app as the ASGI extension ``RAW``, and ``Upstream`` writes the worker's data frames
+to it whole. It reads only their headers: to find where each frame ends (it is written
+whole, so uvicorn's own pings to the browser never land inside one) and to answer the
+worker's control frames itself (a ping with its pong, a close with its close). What the
+browser sends still goes through ASGI, the size limit and the throttle, and is framed here
+(masked, as a client's frames must be). Under another server there is no ``RAW`` and the
+proxy relays as before.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import hashlib
+import os
+from urllib.parse import urlsplit
+
+from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
+
+RAW = "footlab.raw"  # the ASGI extension: {"transport": the browser's socket}
+GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"  # RFC 6455's, for Sec-WebSocket-Accept
+MAX_HEAD = 16 * 1024  # bytes of the worker's handshake answer at most
+HIGH_WATER, LOW_WATER = 4 << 20, 1 << 20  # bytes queued for a browser: stop, then resume reading the worker
+CLOSE, PING, PONG = 0x8, 0x9, 0xA
+
+
+class LabWebSocketProtocol(WebSocketsSansIOProtocol):
+    """uvicorn's WebSocket protocol, lending its socket to the app (``RAW``)."""
+
+    def handle_connect(self, event) -> None:  # type: ignore[no-untyped-def]
+        super().handle_connect(event)  # builds the scope; the app runs from the next loop turn
+        scope = getattr(self, "scope", None)
+        if scope is not None:
+            scope["extensions"][RAW] = {"transport": self.transport}
+
+
+class HandshakeFailed(ConnectionError):
+    """The worker did not accept the WebSocket."""
+
+
+def _frame(opcode: int, payload: bytes) -> bytes:
+    """One client frame, final and masked."""
+    n = len(payload)
+    head = bytes([0x80 | opcode])
+    if n < 126:
+        head += bytes([0x80 | n])
+    elif n < 1 << 16:
+        head += bytes([0x80 | 126]) + n.to_bytes(2, "big")
+    else:
+        head += bytes([0x80 | 127]) + n.to_bytes(8, "big")
+    key = os.urandom(4)
+    masked = (
+        int.from_bytes(payload, "little") ^ int.from_bytes((key * (n // 4 + 1))[:n], "little")
+    ).to_bytes(n, "little")
+    return head + key + masked
+
+
+class Upstream(asyncio.Protocol):
+    """A WebSocket client of a worker at the frame level: what ``proxy.pipe`` uses of a
+    websockets connection (``send``, ``close``, ``close_code``, ``close_reason``,
+    ``subprotocol``, ``transport``), and ``forward``, which copies the worker's data frames
+    to a browser's socket until the worker closes."""
+
+    def __init__(self) -> None:
+        loop = asyncio.get_running_loop()
+        self.transport: asyncio.Transport | None = None
+        self.subprotocol: str | None = None
+        self.close_code: int | None = None
+        self.close_reason = ""
+        self.opened: asyncio.Future[None] = loop.create_future()
+        self.closed: asyncio.Future[None] = loop.create_future()
+        self._key = b""
+        self._head = bytearray()  # the handshake's answer, until its blank line
+        self._rest = b""  # the start of a frame not yet whole
+        self._early: list[bytes] = []  # frames before ``forward`` (the browser not yet accepted)
+        self._sink: asyncio.Transport | None = None
+        self._close_sent = self._paused = False
+
+    # -- handshake ---------------------------------------------------------------------
+    def connection_made(self, transport) -> None:  # type: ignore[no-untyped-def]
+        self.transport = transport
+
+    def request(self, path: str, host: str, subprotocols: list[str]) -> None:
+        self._key = base64.b64encode(os.urandom(16))
+        lines = [
+            f"GET {path} HTTP/1.1",
+            f"Host: {host}",
+            "Upgrade: websocket",
+            "Connection: Upgrade",
+            f"Sec-WebSocket-Key: {self._key.decode()}",
+            "Sec-WebSocket-Version: 13",
+        ]
+        if subprotocols:
+            lines.append("Sec-WebSocket-Protocol: " + ", ".join(subprotocols))
+        assert self.transport is not None
+        self.transport.write(("\r\n".join(lines) + "\r\n\r\n").encode("latin-1"))
+
+    def _answer(self, head: bytes) -> None:
+        status, *fields = head.decode("latin-1").split("\r\n")
+        headers = {k.strip().lower(): v.strip() for k, _, v in (f.partition(":") for f in fields)}
+        accept = base64.b64encode(hashlib.sha1(self._key + GUID).digest()).decode()
+        if status.split(" ")[1:2] != ["101"]:
+            raise HandshakeFailed(f"the worker answered {status[:80]!r}")
+        if headers.get("sec-websocket-accept") != accept:
+            raise HandshakeFailed("the worker's Sec-WebSocket-Accept does not match")
+        self.subprotocol = headers.get("sec-websocket-protocol") or None
+
+    # -- frames ------------------------------------------------------------------------
+    def data_received(self, data: bytes) -> None:
+        if not self.opened.done():
+            self._head += data
+            end = self._head.find(b"\r\n\r\n")
+            if end < 0:
+                if len(self._head) > MAX_HEAD:
+                    self._fail(HandshakeFailed("the worker's handshake answer is too long"))
+                return
+            head, data = bytes(self._head[:end]), bytes(self._head[end + 4 :])
+            self._head.clear()
+            try:
+                self._answer(head)
+            except HandshakeFailed as e:
+                self._fail(e)
+                return
+            self.opened.set_result(None)
+        if self._rest:
+            data = self._rest + data
+        n, i, start = len(data), 0, 0
+        while n - i >= 2 and self.close_code is None:
+            size, h = data[i + 1] & 0x7F, 2
+            if size == 126:
+                if n - i < 4:
+                    break
+                size, h = int.from_bytes(data[i + 2 : i + 4], "big"), 4
+            elif size == 127:
+                if n - i < 10:
+                    break
+                size, h = int.from_bytes(data[i + 2 : i + 10], "big"), 10
+            end = i + h + size
+            if end > n:
+                break
+            opcode = data[i] & 0x0F
+            if opcode >= CLOSE:  # a control frame: the data before it go first
+                if i > start:
+                    self._deliver(data[start:i])
+                self._control(opcode, data[i + h : end])
+                start = end
+            i = end
+        if i > start:
+            self._deliver(data[start:i])  # whole frames (all of ``data``, most often: no copy)
+        self._rest = data[i:] if self.close_code is None else b""
+
+    def _control(self, opcode: int, payload: bytes) -> None:
+        if opcode == PING:
+            self._write(_frame(PONG, payload))
+        elif opcode == CLOSE:
+            self.close_code = int.from_bytes(payload[:2], "big") if len(payload) >= 2 else 1005
+            self.close_reason = payload[2:].decode(errors="replace")
+            if not self._close_sent:  # the closing handshake's answer
+                self._close_sent = True
+                self._write(_frame(CLOSE, payload[:2]))
+            if not self.closed.done():
+                self.closed.set_result(None)
+
+    def _deliver(self, frames: bytes) -> None:
+        sink = self._sink
+        if sink is None:  # held until the browser is accepted, within the same bound
+            self._early.append(frames)
+            if sum(map(len, self._early)) > HIGH_WATER:
+                self._pause()
+        elif not sink.is_closing():
+            sink.write(frames)
+            if sink.get_write_buffer_size() > HIGH_WATER and self._pause():  # a slow browser
+                asyncio.ensure_future(self._resume_when_drained(sink))
+
+    def _pause(self) -> bool:
+        """Stop reading the worker (its frames then wait in its own buffers); False if stopped."""
+        if self._paused or self.transport is None:
+            return False
+        self._paused = True
+        self.transport.pause_reading()
+        return True
+
+    async def _resume_when_drained(self, sink: asyncio.Transport) -> None:
+        while not sink.is_closing() and sink.get_write_buffer_size() > LOW_WATER:
+            await asyncio.sleep(0.05)
+        self._paused = False
+        if self.transport is not None and not self.transport.is_closing():
+            self.transport.resume_reading()
+
+    async def forward(self, sink: asyncio.Transport) -> None:
+        """Copy the worker's data frames to ``sink`` until the worker closes (or is lost);
+        nothing after: the browser's close frame follows from the caller."""
+        for frames in self._early:
+            if not sink.is_closing():
+                sink.write(frames)
+        self._early.clear()
+        self._sink = sink
+        if self._paused:
+            asyncio.ensure_future(self._resume_when_drained(sink))
+        try:
+            await asyncio.shield(self.closed)
+        finally:
+            self._sink = None
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self.close_code is None:
+            self.close_code = 1006  # no close frame: the worker died
+        if not self.opened.done():
+            self.opened.set_exception(HandshakeFailed("the worker closed the connection"))
+        if not self.closed.done():
+            self.closed.set_result(None)
+        self._sink = None
+
+    def _fail(self, e: Exception) -> None:
+        if not self.opened.done():
+            self.opened.set_exception(e)
+        if self.transport is not None:
+            self.transport.abort()
+
+    def _write(self, data: bytes) -> None:
+        if self.transport is not None and not self.transport.is_closing():
+            self.transport.write(data)
+
+    # -- what proxy.pipe calls ---------------------------------------------------------
+    async def send(self, data: bytes | str) -> None:
+        if isinstance(data, str):
+            self._write(_frame(0x1, data.encode()))
+        else:
+            self._write(_frame(0x2, bytes(data)))
+
+    async def close(self, code: int = 1000) -> None:
+        """Start the closing handshake (unless the worker has), and wait for its end."""
+        if not self._close_sent and self.close_code is None:
+            self._close_sent = True
+            self._write(_frame(CLOSE, code.to_bytes(2, "big")))
+        await asyncio.shield(self.closed)
+        if self.transport is not None:
+            self.transport.close()
+
+
+async def connect(url: str, subprotocols: list[str], timeout: float) -> Upstream:
+    """A frame-level WebSocket client of the worker at ``url`` (ws://127.0.0.1:port/path)."""
+    u = urlsplit(url)
+    loop = asyncio.get_running_loop()
+    async with asyncio.timeout(timeout):
+        _, up = await loop.create_connection(Upstream, u.hostname, u.port)
+        try:
+            up.request(u.path or "/", u.netloc, subprotocols)
+            await up.opened
+        except BaseException:
+            if up.transport is not None:
+                up.transport.abort()
+            raise
+    return up

@@ -1,0 +1,149 @@
+"""The raw relay (``server.relay``) against a real websockets server as the worker, on real
+sockets: frames of every length reach the browser's socket byte for byte, control frames are
+answered and not passed on, the browser's messages arrive masked and whole, a slow browser
+stops the reading instead of growing a buffer, and a refused or dead worker is told apart.
+The bytes the browser would receive are parsed by websockets' own (client-side) parser."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+import pytest
+import websockets
+from websockets.frames import Opcode
+from websockets.protocol import Protocol, Side, State
+
+from footlab.server import relay
+
+PROTO = "viser-v-test"
+
+
+def frames_in(data: bytes) -> list:
+    """The frames a browser would read from ``data``, by websockets' parser."""
+    p = Protocol(Side.CLIENT, state=State.OPEN, max_size=None)
+    p.receive_data(data)
+    return p.events_received()
+
+
+async def sink():
+    """A browser's socket as the relay sees it (a transport), and its peer (the browser)."""
+    a, b = socket.socketpair()
+    b.setblocking(False)
+    transport, _ = await asyncio.get_running_loop().create_unix_connection(asyncio.Protocol, sock=a)
+    return transport, b
+
+
+def drain(b: socket.socket) -> bytes:
+    out = bytearray()
+    while True:
+        try:
+            chunk = b.recv(1 << 20)
+        except BlockingIOError:
+            return bytes(out)
+        if not chunk:
+            return bytes(out)
+        out += chunk
+
+
+def test_frames_of_every_length_pass_whole_and_control_frames_are_answered_here():
+    sent = [b"x" * 10, bytes(range(200)), b"\x00\xff" * 35_000, b"", "a text", b"y" * 125, b"z" * 126]
+    got_from_browser: list = []
+
+    async def worker(ws):
+        got_from_browser.append(await ws.recv())
+        for i, m in enumerate(sent):
+            await ws.send(m)
+            if i == 2:  # a ping between data frames: the relay answers it, the browser never sees it
+                await asyncio.wait_for(await ws.ping(b"are you there"), 5)
+        await ws.close(1013, "try again later")
+
+    async def main():
+        async with websockets.serve(worker, "127.0.0.1", 0, subprotocols=[PROTO], ping_interval=None) as srv:
+            port = srv.sockets[0].getsockname()[1]
+            up = await relay.connect(f"ws://127.0.0.1:{port}/s/token/x", ["other", PROTO], 5)
+            assert up.subprotocol == PROTO
+            transport, browser = await sink()
+            await up.send(b"\x01\x02 a GUI update \xfe")  # masked as a client's must be
+            await asyncio.wait_for(up.forward(transport), 10)
+            await asyncio.sleep(0.1)
+            data = drain(browser)
+            transport.close()
+            browser.close()
+            return up, data
+
+    up, data = asyncio.run(main())
+    assert got_from_browser == [b"\x01\x02 a GUI update \xfe"]
+    frames = frames_in(data)
+    assert [f.opcode for f in frames] == [Opcode.TEXT if isinstance(m, str) else Opcode.BINARY for m in sent]
+    assert [f.data for f in frames] == [m.encode() if isinstance(m, str) else m for m in sent]
+    assert (up.close_code, up.close_reason) == (1013, "try again later")
+
+
+def test_a_slow_browser_stops_the_reading_then_gets_everything(monkeypatch):
+    monkeypatch.setattr(relay, "HIGH_WATER", 256 << 10)
+    monkeypatch.setattr(relay, "LOW_WATER", 64 << 10)
+    n, size = 200, 32 << 10  # 6.25 MiB in all, far more than the sockets hold
+
+    async def worker(ws):
+        for i in range(n):
+            await ws.send(bytes([i % 256]) * size)
+        await ws.close()
+
+    async def main():
+        async with websockets.serve(worker, "127.0.0.1", 0, ping_interval=None, max_size=None) as srv:
+            port = srv.sockets[0].getsockname()[1]
+            up = await relay.connect(f"ws://127.0.0.1:{port}/", [], 5)
+            transport, browser = await sink()
+            forwarding = asyncio.ensure_future(up.forward(transport))
+            most = 0
+            for _ in range(100):  # the browser reads nothing for 2 s
+                await asyncio.sleep(0.02)
+                most = max(most, transport.get_write_buffer_size())
+            paused = up._paused
+            data = bytearray()
+            while not forwarding.done() or transport.get_write_buffer_size():
+                data += drain(browser)
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(0.05)
+            data += drain(browser)
+            transport.close()
+            browser.close()
+            return paused, most, bytes(data)
+
+    paused, most, data = asyncio.run(main())
+    assert paused, "a browser that reads nothing paused the worker's connection"
+    # one read of the worker's socket at most beyond the mark (asyncio reads up to 256 KiB)
+    assert most <= (256 << 10) + (256 << 10) + 2 * size, (
+        f"{most} bytes queued for a browser that reads nothing"
+    )
+    frames = frames_in(data)
+    assert [f.data for f in frames] == [bytes([i % 256]) * size for i in range(n)]
+
+
+def test_a_refused_handshake_and_a_dead_worker_are_told_apart():
+    async def refuse(connection, request):
+        return connection.respond(403, "no\n")
+
+    async def die(ws):
+        await ws.send(b"first")
+        ws.transport.abort()  # no close frame: the worker's process was killed
+
+    async def main():
+        async with websockets.serve(die, "127.0.0.1", 0, process_request=refuse) as srv:
+            port = srv.sockets[0].getsockname()[1]
+            with pytest.raises(relay.HandshakeFailed, match="403"):
+                await relay.connect(f"ws://127.0.0.1:{port}/", [], 5)
+        async with websockets.serve(die, "127.0.0.1", 0) as srv:
+            port = srv.sockets[0].getsockname()[1]
+            up = await relay.connect(f"ws://127.0.0.1:{port}/", [], 5)
+            transport, browser = await sink()
+            await asyncio.wait_for(up.forward(transport), 10)
+            await asyncio.sleep(0.05)
+            data = drain(browser)
+            transport.close()
+            browser.close()
+            return up, data
+
+    up, data = asyncio.run(main())
+    assert up.close_code == 1006 and [f.data for f in frames_in(data)] == [b"first"]
