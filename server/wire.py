@@ -36,6 +36,8 @@ from viser._scene_handles import SceneNodeHandle
 from viser.infra import _infra
 from viser.infra._async_message_buffer import AsyncMessageBuffer
 from viser.infra._messages import get_type_hints_cached, wire_field_names
+from websockets.asyncio.server import ServerConnection
+from websockets.protocol import Side, State
 
 
 class LoopSideEvent(asyncio.Event):
@@ -354,9 +356,40 @@ async def _shared_producer(
                 outgoing = await window_generator.__anext__()
             except StopAsyncIteration:
                 break
-            await websocket.send(window_bytes(buffer, outgoing, zstd))
+            data = window_bytes(buffer, outgoing, zstd)
+            if not write_frame(websocket, data):
+                await websocket.send(data)
     finally:
         await window_generator.aclose()  # as viser's: its cursor goes now
+
+
+def write_frame(websocket: object, data: bytes) -> bool:
+    """Write ``data`` as one binary frame straight to a websockets server connection's socket,
+    when that is all ``websocket.send`` would do: the connection open, no extension, no
+    fragmented message under way, nothing queued (so no flow control to wait for). False:
+    not done, send it the usual way. websockets' ``send`` checks and builds the frame through
+    its sans-I/O protocol and an async context: several times the cost of the write."""
+    if not isinstance(websocket, ServerConnection):
+        return False
+    protocol, transport = websocket.protocol, websocket.transport
+    if (
+        protocol.state is not State.OPEN
+        or protocol.side is not Side.SERVER
+        or protocol.extensions
+        or websocket.send_in_progress is not None
+        or transport.is_closing()
+        or transport.get_write_buffer_size()
+    ):
+        return False
+    n = len(data)
+    if n < 126:
+        head = bytes((0x82, n))
+    elif n < 1 << 16:
+        head = b"\x82\x7e" + n.to_bytes(2, "big")
+    else:
+        head = b"\x82\x7f" + n.to_bytes(8, "big")
+    transport.write(head + data)  # one write: one send() on the socket
+    return True
 
 
 _infra._message_producer = _shared_producer

@@ -438,3 +438,50 @@ def test_the_zstd_compressor_is_one_per_thread():
     t.join()
     assert wire._compressor() is wire._compressor()
     assert other[0] is not wire._compressor()
+
+
+def test_a_window_written_straight_to_the_socket_is_the_frame_websockets_would_send():
+    """``write_frame`` against websockets' own ``send`` on a real connection: every length
+    class of the frame header (7-bit, 16-bit, 64-bit), read back by websockets' client; and
+    the usual way taken (False) whenever ``send`` would do more than write: an extension
+    (permessage-deflate), data already queued (flow control), the connection closing."""
+    import asyncio
+
+    import websockets
+
+    sizes = [0, 1, 125, 126, 4000, 65535, 65536, 200_000]
+    fallbacks: list[bool] = []
+
+    async def handler(ws):
+        if ws.protocol.extensions:  # permessage-deflate: send() would compress
+            fallbacks.append(wire.write_frame(ws, b"deflated"))
+            await ws.send(b"deflated")
+            return
+        for n in sizes:
+            data = bytes(range(256)) * (n // 256) + bytes(n % 256)
+            assert wire.write_frame(ws, data), f"{n} bytes: the fast path not taken on an idle connection"
+            await ws.send(data)
+        big = b"q" * (32 << 20)
+        ws.transport.write(b"\x82\x7f" + len(big).to_bytes(8, "big") + big)  # more than the sockets hold
+        fallbacks.append(wire.write_frame(ws, b"late"))  # queued behind it: left to send()
+        ws.transport.resume_reading()
+        await ws.close()
+        fallbacks.append(wire.write_frame(ws, b"after"))
+
+    async def main():
+        async with websockets.serve(handler, "127.0.0.1", 0, max_size=None) as srv:
+            port = srv.sockets[0].getsockname()[1]
+            async with websockets.connect(f"ws://127.0.0.1:{port}") as c:
+                assert await c.recv() == b"deflated"
+            async with websockets.connect(f"ws://127.0.0.1:{port}", max_size=None, compression=None) as c:
+                got = [await c.recv() for _ in range(2 * len(sizes) + 1)]
+                with pytest.raises(websockets.ConnectionClosed):
+                    await c.recv()
+        return got
+
+    got = asyncio.run(main())
+    for i, n in enumerate(sizes):
+        want = bytes(range(256)) * (n // 256) + bytes(n % 256)
+        assert got[2 * i] == want and got[2 * i + 1] == want, f"{n} bytes"
+    assert len(got[-1]) == 32 << 20
+    assert fallbacks == [False, False, False]
