@@ -10,7 +10,9 @@ port, the app forwards
 - the WebSocket at ``/lab`` (viser's client connects to its page's URL without the trailing
   slash): the proxy reserves a place on the least loaded worker (``LabCluster.place``), then
   relays every frame both ways, with the subprotocol the browser offers (``viser-v<version>``:
-  viser refuses a connection without it), and the close code and reason;
+  viser refuses a connection without it), and the close code and reason (under
+  ``footlab serve`` the worker's frames are copied to the browser's socket as they are:
+  ``server.relay``);
 - the WebSocket at ``/lab/watch/<id>``: a viewer's place on that session's worker, relayed to
   the session's read-only watch server (``server.watch``).
 
