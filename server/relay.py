@@ -27,7 +27,11 @@ from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIO
 RAW = "footlab.raw"  # the ASGI extension: {"transport": the browser's socket}
 GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"  # RFC 6455's, for Sec-WebSocket-Accept
 MAX_HEAD = 16 * 1024  # bytes of the worker's handshake answer at most
-HIGH_WATER, LOW_WATER = 4 << 20, 1 << 20  # bytes queued for a browser: stop, then resume reading the worker
+# Bytes queued for a browser above which the worker's socket is no longer read, and below which
+# it is again. Small: a browser that falls behind then holds up its worker's producer, whose
+# window then gathers the newest of each update (viser drops the superseded ones) instead of
+# the proxy queueing every frame it missed.
+HIGH_WATER, LOW_WATER = 256 << 10, 64 << 10
 CLOSE, PING, PONG = 0x8, 0x9, 0xA
 
 
@@ -82,6 +86,7 @@ class Upstream(asyncio.Protocol):
         self._early: list[bytes] = []  # frames before ``forward`` (the browser not yet accepted)
         self._sink: asyncio.Transport | None = None
         self._close_sent = self._paused = False
+        self._resuming: asyncio.Future[None] | None = None  # held: a task nobody holds may be collected
 
     # -- handshake ---------------------------------------------------------------------
     def connection_made(self, transport) -> None:  # type: ignore[no-untyped-def]
@@ -177,7 +182,7 @@ class Upstream(asyncio.Protocol):
         elif not sink.is_closing():
             sink.write(frames)
             if sink.get_write_buffer_size() > HIGH_WATER and self._pause():  # a slow browser
-                asyncio.ensure_future(self._resume_when_drained(sink))
+                self._resuming = asyncio.ensure_future(self._resume_when_drained(sink))
 
     def _pause(self) -> bool:
         """Stop reading the worker (its frames then wait in its own buffers); False if stopped."""
@@ -203,7 +208,7 @@ class Upstream(asyncio.Protocol):
         self._early.clear()
         self._sink = sink
         if self._paused:
-            asyncio.ensure_future(self._resume_when_drained(sink))
+            self._resuming = asyncio.ensure_future(self._resume_when_drained(sink))
         try:
             await asyncio.shield(self.closed)
         finally:
