@@ -194,7 +194,7 @@ class Upstream(asyncio.Protocol):
 
     async def _resume_when_drained(self, sink: asyncio.Transport) -> None:
         while not sink.is_closing() and sink.get_write_buffer_size() > LOW_WATER:
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(0.01)
         self._paused = False
         if self.transport is not None and not self.transport.is_closing():
             self.transport.resume_reading()
