@@ -280,7 +280,11 @@ async def relay(websocket: WebSocket, url: str) -> None:
         log.warning("lab proxy: cannot reach the lab websocket: %s", e)
         await _refuse(websocket, INTERNAL, "the lab server did not answer")
         return
-    await websocket.accept(subprotocol=upstream.subprotocol)
+    try:
+        await websocket.accept(subprotocol=upstream.subprotocol)
+    except BaseException:  # the browser left while the worker was reached: drop the worker's side
+        upstream.transport.abort()
+        raise
     if raw is not None:
         await pipe(websocket, upstream, partial(upstream.forward, raw["transport"]))
         return

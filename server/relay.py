@@ -38,11 +38,9 @@ CLOSE, PING, PONG = 0x8, 0x9, 0xA
 class LabWebSocketProtocol(WebSocketsSansIOProtocol):
     """uvicorn's WebSocket protocol, lending its socket to the app (``RAW``)."""
 
-    def handle_connect(self, event) -> None:  # type: ignore[no-untyped-def]
-        super().handle_connect(event)  # builds the scope; the app runs from the next loop turn
-        scope = getattr(self, "scope", None)
-        if scope is not None:
-            scope["extensions"][RAW] = {"transport": self.transport}
+    async def run_asgi(self) -> None:
+        self.scope["extensions"][RAW] = {"transport": self.transport}  # before the app sees it
+        await super().run_asgi()
 
 
 class HandshakeFailed(ConnectionError):
@@ -82,7 +80,9 @@ class Upstream(asyncio.Protocol):
         self.closed: asyncio.Future[None] = loop.create_future()
         self._key = b""
         self._head = bytearray()  # the handshake's answer, until its blank line
-        self._rest = b""  # the start of a frame not yet whole
+        self._rest: list[bytes] = []  # the parts of a frame not yet whole
+        self._rest_len = self._want = 0  # their bytes, and the frame's (0: its header not in yet)
+        self._done = False  # ``forward`` has ended: the worker's frames are no longer wanted
         self._early: list[bytes] = []  # frames before ``forward`` (the browser not yet accepted)
         self._sink: asyncio.Transport | None = None
         self._close_sent = self._paused = False
@@ -134,10 +134,17 @@ class Upstream(asyncio.Protocol):
                 self._fail(e)
                 return
             self.opened.set_result(None)
-        if self._rest:
-            data = self._rest + data
+        if self._rest:  # a frame not yet whole: its parts are joined once it is
+            self._rest.append(data)
+            self._rest_len += len(data)
+            if self._rest_len < self._want:
+                return
+            data, self._rest = b"".join(self._rest), []
         n, i, start = len(data), 0, 0
         while n - i >= 2 and self.close_code is None:
+            if data[i + 1] & 0x80 or data[i] & 0x70:  # a masked server frame, or an extension's bits
+                self._protocol_error()
+                return
             size, h = data[i + 1] & 0x7F, 2
             if size == 126:
                 if n - i < 4:
@@ -159,12 +166,38 @@ class Upstream(asyncio.Protocol):
             i = end
         if i > start:
             self._deliver(data[start:i])  # whole frames (all of ``data``, most often: no copy)
-        self._rest = data[i:] if self.close_code is None else b""
+        if i < n and self.close_code is None:
+            self._rest, self._rest_len, self._want = [data[i:]], n - i, self._frame_end(data, i)
+
+    @staticmethod
+    def _frame_end(data: bytes, i: int) -> int:
+        """The bytes from ``i`` to the end of the frame starting there (0 if its header is
+        not all in yet)."""
+        n = len(data) - i
+        if n < 2:
+            return 0
+        size = data[i + 1] & 0x7F
+        if (size == 126 and n < 4) or (size == 127 and n < 10):
+            return 0
+        if size == 126:
+            return 4 + int.from_bytes(data[i + 2 : i + 4], "big")
+        if size == 127:
+            return 10 + int.from_bytes(data[i + 2 : i + 10], "big")
+        return 2 + size
+
+    def _protocol_error(self) -> None:
+        """A frame no websockets server sends: the connection is dropped (1002 to the browser)."""
+        self.close_code, self._rest = 1002, []
+        if self.transport is not None:
+            self.transport.abort()
 
     def _control(self, opcode: int, payload: bytes) -> None:
         if opcode == PING:
             self._write(_frame(PONG, payload))
         elif opcode == CLOSE:
+            if len(payload) == 1:  # a close frame's code has two bytes
+                self._protocol_error()
+                return
             self.close_code = int.from_bytes(payload[:2], "big") if len(payload) >= 2 else 1005
             self.close_reason = payload[2:].decode(errors="replace")
             if not self._close_sent:  # the closing handshake's answer
@@ -175,6 +208,8 @@ class Upstream(asyncio.Protocol):
 
     def _deliver(self, frames: bytes) -> None:
         sink = self._sink
+        if self._done:  # the browser's side has ended: only the worker's close is awaited
+            return
         if sink is None:  # held until the browser is accepted, within the same bound
             self._early.append(frames)
             if sum(map(len, self._early)) > HIGH_WATER:
@@ -212,7 +247,8 @@ class Upstream(asyncio.Protocol):
         try:
             await asyncio.shield(self.closed)
         finally:
-            self._sink = None
+            self._sink, self._done = None, True
+            self._early.clear()
 
     def connection_lost(self, exc: Exception | None) -> None:
         if self.close_code is None:
@@ -235,6 +271,8 @@ class Upstream(asyncio.Protocol):
 
     # -- what proxy.pipe calls ---------------------------------------------------------
     async def send(self, data: bytes | str) -> None:
+        if self._close_sent or self.close_code is not None:  # nothing after a close (RFC 6455 5.5.1)
+            raise ConnectionError("the lab's WebSocket is closing")
         if isinstance(data, str):
             self._write(_frame(0x1, data.encode()))
         else:
@@ -242,6 +280,10 @@ class Upstream(asyncio.Protocol):
 
     async def close(self, code: int = 1000) -> None:
         """Start the closing handshake (unless the worker has), and wait for its end."""
+        self._done = True
+        if self._paused and self.transport is not None and not self.transport.is_closing():
+            self._paused = False  # the worker's close answer must be read
+            self.transport.resume_reading()
         if not self._close_sent and self.close_code is None:
             self._close_sent = True
             self._write(_frame(CLOSE, code.to_bytes(2, "big")))

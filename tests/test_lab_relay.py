@@ -48,6 +48,7 @@ def drain(b: socket.socket) -> bytes:
 
 def test_frames_of_every_length_pass_whole_and_control_frames_are_answered_here():
     sent = [b"x" * 10, bytes(range(200)), b"\x00\xff" * 35_000, b"", "a text", b"y" * 125, b"z" * 126]
+    sent.append(bytes(range(256)) * (5 << 12))  # 5 MiB: a frame over many reads, joined once
     got_from_browser: list = []
 
     async def worker(ws):
@@ -59,18 +60,24 @@ def test_frames_of_every_length_pass_whole_and_control_frames_are_answered_here(
         await ws.close(1013, "try again later")
 
     async def main():
-        async with websockets.serve(worker, "127.0.0.1", 0, subprotocols=[PROTO], ping_interval=None) as srv:
+        async with websockets.serve(
+            worker, "127.0.0.1", 0, subprotocols=[PROTO], ping_interval=None, max_size=None
+        ) as srv:
             port = srv.sockets[0].getsockname()[1]
             up = await relay.connect(f"ws://127.0.0.1:{port}/s/token/x", ["other", PROTO], 5)
             assert up.subprotocol == PROTO
             transport, browser = await sink()
             await up.send(b"\x01\x02 a GUI update \xfe")  # masked as a client's must be
-            await asyncio.wait_for(up.forward(transport), 10)
-            await asyncio.sleep(0.1)
-            data = drain(browser)
+            forwarding = asyncio.ensure_future(up.forward(transport))
+            data = bytearray()
+            while not forwarding.done() or transport.get_write_buffer_size():
+                data += drain(browser)
+                await asyncio.sleep(0.01)
+            await asyncio.sleep(0.05)
+            data += drain(browser)
             transport.close()
             browser.close()
-            return up, data
+            return up, bytes(data)
 
     up, data = asyncio.run(main())
     assert got_from_browser == [b"\x01\x02 a GUI update \xfe"]
@@ -147,3 +154,41 @@ def test_a_refused_handshake_and_a_dead_worker_are_told_apart():
 
     up, data = asyncio.run(main())
     assert up.close_code == 1006 and [f.data for f in frames_in(data)] == [b"first"]
+
+
+def test_a_browser_that_leaves_while_the_worker_streams_gets_the_closing_handshake_done(monkeypatch):
+    """The browser's side ends (``forward`` cancelled) while the worker's frames fill the
+    socket and the reading is paused: the relay's close still reads on to the worker's close
+    answer (the frames before it dropped), within the proxy's close timeout."""
+    monkeypatch.setattr(relay, "HIGH_WATER", 64 << 10)
+    monkeypatch.setattr(relay, "LOW_WATER", 16 << 10)
+    closed_with: list = []
+
+    async def worker(ws):
+        try:
+            while True:
+                await ws.send(b"f" * (32 << 10))
+        except websockets.ConnectionClosed:
+            closed_with.append(ws.close_code)
+
+    async def main():
+        async with websockets.serve(worker, "127.0.0.1", 0, ping_interval=None) as srv:
+            port = srv.sockets[0].getsockname()[1]
+            up = await relay.connect(f"ws://127.0.0.1:{port}/", [], 5)
+            transport, browser = await sink()
+            forwarding = asyncio.ensure_future(up.forward(transport))
+            for _ in range(100):
+                await asyncio.sleep(0.01)
+                if up._paused:
+                    break
+            paused = up._paused
+            forwarding.cancel()  # the browser left
+            await asyncio.wait_for(up.close(), 2.0)  # proxy.CLOSE_TIMEOUT
+            transport.close()
+            browser.close()
+            await asyncio.sleep(0.1)
+            return paused, up.close_code
+
+    paused, code = asyncio.run(main())
+    assert paused, "the browser read nothing: the worker's socket was paused"
+    assert code == 1000 and closed_with == [1000]
