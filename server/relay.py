@@ -64,6 +64,22 @@ def _frame(opcode: int, payload: bytes) -> bytes:
     return head + key + masked
 
 
+def _header(data: bytes, i: int) -> tuple[int, int]:
+    """(its header's bytes, its bytes) of the frame that starts at ``data[i]``; (0, 0) while
+    its header is not all in."""
+    n = len(data) - i
+    if n < 2:
+        return 0, 0
+    size, h = data[i + 1] & 0x7F, 2
+    if (size == 126 and n < 4) or (size == 127 and n < 10):
+        return 0, 0
+    if size == 126:
+        size, h = int.from_bytes(data[i + 2 : i + 4], "big"), 4
+    elif size == 127:
+        size, h = int.from_bytes(data[i + 2 : i + 10], "big"), 10
+    return h, h + size
+
+
 class Upstream(asyncio.Protocol):
     """A WebSocket client of a worker at the frame level: what ``proxy.pipe`` uses of a
     websockets connection (``send``, ``close``, ``close_code``, ``close_reason``,
@@ -145,17 +161,9 @@ class Upstream(asyncio.Protocol):
             if data[i + 1] & 0x80 or data[i] & 0x70:  # a masked server frame, or an extension's bits
                 self._protocol_error()
                 return
-            size, h = data[i + 1] & 0x7F, 2
-            if size == 126:
-                if n - i < 4:
-                    break
-                size, h = int.from_bytes(data[i + 2 : i + 4], "big"), 4
-            elif size == 127:
-                if n - i < 10:
-                    break
-                size, h = int.from_bytes(data[i + 2 : i + 10], "big"), 10
-            end = i + h + size
-            if end > n:
+            h, size = _header(data, i)
+            end = i + size
+            if not h or end > n:
                 break
             opcode = data[i] & 0x0F
             if opcode >= CLOSE:  # a control frame: the data before it go first
@@ -167,23 +175,7 @@ class Upstream(asyncio.Protocol):
         if i > start:
             self._deliver(data[start:i])  # whole frames (all of ``data``, most often: no copy)
         if i < n and self.close_code is None:
-            self._rest, self._rest_len, self._want = [data[i:]], n - i, self._frame_end(data, i)
-
-    @staticmethod
-    def _frame_end(data: bytes, i: int) -> int:
-        """The bytes from ``i`` to the end of the frame starting there (0 if its header is
-        not all in yet)."""
-        n = len(data) - i
-        if n < 2:
-            return 0
-        size = data[i + 1] & 0x7F
-        if (size == 126 and n < 4) or (size == 127 and n < 10):
-            return 0
-        if size == 126:
-            return 4 + int.from_bytes(data[i + 2 : i + 4], "big")
-        if size == 127:
-            return 10 + int.from_bytes(data[i + 2 : i + 10], "big")
-        return 2 + size
+            self._rest, self._rest_len, self._want = [data[i:]], n - i, _header(data, i)[1]
 
     def _protocol_error(self) -> None:
         """A frame no websockets server sends: the connection is dropped (1002 to the browser)."""

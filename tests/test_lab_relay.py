@@ -192,3 +192,35 @@ def test_a_browser_that_leaves_while_the_worker_streams_gets_the_closing_handsha
     paused, code = asyncio.run(main())
     assert paused, "the browser read nothing: the worker's socket was paused"
     assert code == 1000 and closed_with == [1000]
+
+
+def test_frames_split_anywhere_across_reads_come_out_whole():
+    """The worker's bytes fed a byte at a time, then in odd chunks (a header split anywhere,
+    a frame over many reads): the browser's socket gets exactly the data frames, in order;
+    websockets' own server framing makes the input."""
+    from websockets.frames import Frame
+
+    payloads = [b"", b"a" * 125, b"b" * 126, b"c" * 65_535, b"d" * 65_536, bytes(range(256)) * 3]
+    stream = b"".join(Frame(Opcode.BINARY, p).serialize(mask=False, extensions=[]) for p in payloads)
+
+    async def feed(chunk: int) -> bytes:
+        up = relay.Upstream()
+        up.opened.set_result(None)  # as after the handshake
+        transport, browser = await sink()
+        up._sink = transport
+        for k in range(0, len(stream), chunk):
+            up.data_received(stream[k : k + chunk])
+        data = bytearray()
+        while transport.get_write_buffer_size():
+            data += drain(browser)
+            await asyncio.sleep(0.001)
+        await asyncio.sleep(0.01)
+        data += drain(browser)
+        transport.close()
+        browser.close()
+        return bytes(data)
+
+    for chunk in (1, 3, 7, 1000, 65_537):
+        got = asyncio.run(feed(chunk))
+        assert got == stream, f"chunks of {chunk} bytes"
+        assert [f.data for f in frames_in(got)] == payloads
