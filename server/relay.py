@@ -20,6 +20,7 @@ import asyncio
 import base64
 import hashlib
 import os
+from collections import deque
 from urllib.parse import urlsplit
 
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
@@ -27,11 +28,12 @@ from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIO
 RAW = "footlab.raw"  # the ASGI extension: {"transport": the browser's socket}
 GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"  # RFC 6455's, for Sec-WebSocket-Accept
 MAX_HEAD = 16 * 1024  # bytes of the worker's handshake answer at most
-# Bytes queued for a browser above which the worker's socket is no longer read, and below which
-# it is again. Small: a browser that falls behind then holds up its worker's producer, whose
-# window then gathers the newest of each update (viser drops the superseded ones) instead of
-# the proxy queueing every frame it missed.
-HIGH_WATER, LOW_WATER = 256 << 10, 64 << 10
+# Bytes queued for a browser above which no more frames are written to it (they wait here,
+# and the worker's socket is no longer read), and below which they are again: asyncio's own
+# marks, which uvicorn's ``send`` waited on. A browser that falls behind then holds up its
+# worker's producer, whose windows gather the newest of each update (viser drops the
+# superseded ones), and uvicorn's pings to it wait behind no more than they did.
+HIGH_WATER, LOW_WATER = 64 << 10, 16 << 10
 CLOSE, PING, PONG = 0x8, 0x9, 0xA
 
 
@@ -99,10 +101,11 @@ class Upstream(asyncio.Protocol):
         self._rest: list[bytes] = []  # the parts of a frame not yet whole
         self._rest_len = self._want = 0  # their bytes, and the frame's (0: its header not in yet)
         self._done = False  # ``forward`` has ended: the worker's frames are no longer wanted
-        self._early: list[bytes] = []  # frames before ``forward`` (the browser not yet accepted)
+        self._out: deque[bytes] = deque()  # frames not yet written: before ``forward``, or blocked
+        self._out_bytes = 0
         self._sink: asyncio.Transport | None = None
-        self._close_sent = self._paused = False
-        self._resuming: asyncio.Future[None] | None = None  # held: a task nobody holds may be collected
+        self._close_sent = self._paused = self._blocked = False
+        self._drainer: asyncio.Future[None] | None = None  # held: a task nobody holds may be collected
 
     # -- handshake ---------------------------------------------------------------------
     def connection_made(self, transport) -> None:  # type: ignore[no-untyped-def]
@@ -156,7 +159,7 @@ class Upstream(asyncio.Protocol):
             if self._rest_len < self._want:
                 return
             data, self._rest = b"".join(self._rest), []
-        n, i, start = len(data), 0, 0
+        n, i = len(data), 0
         while n - i >= 2 and self.close_code is None:
             if data[i + 1] & 0x80 or data[i] & 0x70:  # a masked server frame, or an extension's bits
                 self._protocol_error()
@@ -166,14 +169,11 @@ class Upstream(asyncio.Protocol):
             if not h or end > n:
                 break
             opcode = data[i] & 0x0F
-            if opcode >= CLOSE:  # a control frame: the data before it go first
-                if i > start:
-                    self._deliver(data[start:i])
+            if opcode >= CLOSE:
                 self._control(opcode, data[i + h : end])
-                start = end
+            else:  # a frame at a time (one read is one frame most often: then no copy)
+                self._deliver(data if (i, end) == (0, n) else data[i:end])
             i = end
-        if i > start:
-            self._deliver(data[start:i])  # whole frames (all of ``data``, most often: no copy)
         if i < n and self.close_code is None:
             self._rest, self._rest_len, self._want = [data[i:]], n - i, _header(data, i)[1]
 
@@ -198,49 +198,70 @@ class Upstream(asyncio.Protocol):
             if not self.closed.done():
                 self.closed.set_result(None)
 
-    def _deliver(self, frames: bytes) -> None:
-        sink = self._sink
+    def _deliver(self, frame: bytes) -> None:
         if self._done:  # the browser's side has ended: only the worker's close is awaited
             return
-        if sink is None:  # held until the browser is accepted, within the same bound
-            self._early.append(frames)
-            if sum(map(len, self._early)) > HIGH_WATER:
+        sink = self._sink
+        if sink is None or self._blocked:  # not yet accepted, or behind a browser that is behind
+            self._out.append(frame)
+            self._out_bytes += len(frame)
+            if self._out_bytes > HIGH_WATER:
                 self._pause()
         elif not sink.is_closing():
-            sink.write(frames)
-            if sink.get_write_buffer_size() > HIGH_WATER and self._pause():  # a slow browser
-                self._resuming = asyncio.ensure_future(self._resume_when_drained(sink))
+            sink.write(frame)
+            if sink.get_write_buffer_size() > HIGH_WATER:  # a browser that falls behind
+                self._block(sink)
 
-    def _pause(self) -> bool:
-        """Stop reading the worker (its frames then wait in its own buffers); False if stopped."""
-        if self._paused or self.transport is None:
-            return False
-        self._paused = True
-        self.transport.pause_reading()
-        return True
+    def _pause(self) -> None:
+        """Stop reading the worker (its frames then wait in its own buffers)."""
+        if not self._paused and self.transport is not None:
+            self._paused = True
+            self.transport.pause_reading()
 
-    async def _resume_when_drained(self, sink: asyncio.Transport) -> None:
-        while not sink.is_closing() and sink.get_write_buffer_size() > LOW_WATER:
-            await asyncio.sleep(0.01)
-        self._paused = False
-        if self.transport is not None and not self.transport.is_closing():
+    def _block(self, sink: asyncio.Transport) -> None:
+        self._blocked = True
+        self._pause()
+        self._drainer = asyncio.ensure_future(self._drain(sink))
+
+    async def _drain(self, sink: asyncio.Transport) -> None:
+        """Write what waits here as the browser's socket drains, then read the worker again."""
+        while not self._done and not sink.is_closing():
+            if sink.get_write_buffer_size() > LOW_WATER:
+                await asyncio.sleep(0.01)
+                continue
+            if self._flush(sink):
+                break
+        self._blocked = False
+        self._resume()
+
+    def _flush(self, sink: asyncio.Transport) -> bool:
+        """Write what waits here while the browser's socket takes it; True if nothing is left."""
+        while self._out and sink.get_write_buffer_size() <= HIGH_WATER and not sink.is_closing():
+            frame = self._out.popleft()
+            self._out_bytes -= len(frame)
+            sink.write(frame)
+        return not self._out
+
+    def _resume(self) -> None:
+        if self._paused and self.transport is not None and not self.transport.is_closing():
+            self._paused = False
             self.transport.resume_reading()
 
     async def forward(self, sink: asyncio.Transport) -> None:
         """Copy the worker's data frames to ``sink`` until the worker closes (or is lost);
         nothing after: the browser's close frame follows from the caller."""
-        for frames in self._early:
-            if not sink.is_closing():
-                sink.write(frames)
-        self._early.clear()
         self._sink = sink
-        if self._paused:
-            self._resuming = asyncio.ensure_future(self._resume_when_drained(sink))
+        if not self._flush(sink):  # what came before the browser was accepted, as far as it goes
+            self._block(sink)
+        else:
+            self._resume()
         try:
             await asyncio.shield(self.closed)
+            while self._out and not sink.is_closing():  # the worker's last frames, before its close
+                sink.write(self._out.popleft())
         finally:
             self._sink, self._done = None, True
-            self._early.clear()
+            self._out.clear()
 
     def connection_lost(self, exc: Exception | None) -> None:
         if self.close_code is None:
@@ -273,9 +294,8 @@ class Upstream(asyncio.Protocol):
     async def close(self, code: int = 1000) -> None:
         """Start the closing handshake (unless the worker has), and wait for its end."""
         self._done = True
-        if self._paused and self.transport is not None and not self.transport.is_closing():
-            self._paused = False  # the worker's close answer must be read
-            self.transport.resume_reading()
+        self._out.clear()
+        self._resume()  # the worker's close answer must be read
         if not self._close_sent and self.close_code is None:
             self._close_sent = True
             self._write(_frame(CLOSE, code.to_bytes(2, "big")))

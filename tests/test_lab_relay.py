@@ -88,6 +88,8 @@ def test_frames_of_every_length_pass_whole_and_control_frames_are_answered_here(
 
 
 def test_a_slow_browser_stops_the_reading_then_gets_everything(monkeypatch):
+    """Nothing is written to a browser's socket above the mark (a frame at most beyond it),
+    the worker's socket is no longer read, and everything arrives once the browser reads."""
     monkeypatch.setattr(relay, "HIGH_WATER", 256 << 10)
     monkeypatch.setattr(relay, "LOW_WATER", 64 << 10)
     n, size = 200, 32 << 10  # 6.25 MiB in all, far more than the sockets hold
@@ -120,10 +122,8 @@ def test_a_slow_browser_stops_the_reading_then_gets_everything(monkeypatch):
 
     paused, most, data = asyncio.run(main())
     assert paused, "a browser that reads nothing paused the worker's connection"
-    # one read of the worker's socket at most beyond the mark (asyncio reads up to 256 KiB)
-    assert most <= (256 << 10) + (256 << 10) + 2 * size, (
-        f"{most} bytes queued for a browser that reads nothing"
-    )
+    # one frame at most beyond the mark: what waits is held back a frame at a time
+    assert most <= (256 << 10) + size + 16, f"{most} bytes queued for a browser that reads nothing"
     frames = frames_in(data)
     assert [f.data for f in frames] == [bytes([i % 256]) * size for i in range(n)]
 
