@@ -16,6 +16,17 @@ TRY_AGAIN_LATER, POLICY, INTERNAL = 1013, 1008, 1011  # WebSocket close codes
 CLOSE_REASON_BYTES = 123  # a close frame's reason is at most 123 bytes of UTF-8
 
 
+def frame_head(opcode: int, n: int, masked: bool = False) -> bytes:
+    """The header of a final WebSocket frame of ``n`` payload bytes (RFC 6455, 5.2), without
+    the mask key that follows it when ``masked`` (a client's frames are)."""
+    first, mask = 0x80 | opcode, 0x80 if masked else 0
+    if n < 126:
+        return bytes((first, mask | n))
+    if n < 1 << 16:
+        return bytes((first, mask | 126)) + n.to_bytes(2, "big")
+    return bytes((first, mask | 127)) + n.to_bytes(8, "big")
+
+
 def close_reason(text: str) -> str:
     """``text`` cut to what a close frame can carry (bytes, whole characters)."""
     return text.encode()[:CLOSE_REASON_BYTES].decode(errors="ignore")

@@ -25,6 +25,8 @@ from urllib.parse import urlsplit
 
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
 
+from footlab.server.connections import frame_head
+
 RAW = "footlab.raw"  # the ASGI extension: {"transport": the browser's socket}
 GUID = b"258EAFA5-E914-47DA-95CA-C5AB0DC85B11"  # RFC 6455's, for Sec-WebSocket-Accept
 MAX_HEAD = 16 * 1024  # bytes of the worker's handshake answer at most
@@ -52,18 +54,11 @@ class HandshakeFailed(ConnectionError):
 def _frame(opcode: int, payload: bytes) -> bytes:
     """One client frame, final and masked."""
     n = len(payload)
-    head = bytes([0x80 | opcode])
-    if n < 126:
-        head += bytes([0x80 | n])
-    elif n < 1 << 16:
-        head += bytes([0x80 | 126]) + n.to_bytes(2, "big")
-    else:
-        head += bytes([0x80 | 127]) + n.to_bytes(8, "big")
     key = os.urandom(4)
     masked = (
         int.from_bytes(payload, "little") ^ int.from_bytes((key * (n // 4 + 1))[:n], "little")
     ).to_bytes(n, "little")
-    return head + key + masked
+    return frame_head(opcode, n, masked=True) + key + masked
 
 
 def _header(data: bytes, i: int) -> tuple[int, int]:

@@ -39,6 +39,8 @@ from viser.infra._messages import get_type_hints_cached, wire_field_names
 from websockets.asyncio.server import ServerConnection
 from websockets.protocol import Side, State
 
+from footlab.server.connections import frame_head
+
 
 class LoopSideEvent(asyncio.Event):
     """An ``asyncio.Event`` that only its own event loop sets.
@@ -381,14 +383,7 @@ def write_frame(websocket: object, data: bytes) -> bool:
         or transport.get_write_buffer_size()
     ):
         return False
-    n = len(data)
-    if n < 126:
-        head = bytes((0x82, n))
-    elif n < 1 << 16:
-        head = b"\x82\x7e" + n.to_bytes(2, "big")
-    else:
-        head = b"\x82\x7f" + n.to_bytes(8, "big")
-    transport.write(head + data)  # one write: one send() on the socket
+    transport.write(frame_head(0x2, len(data)) + data)  # one write: one send() on the socket
     return True
 
 

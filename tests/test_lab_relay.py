@@ -46,6 +46,20 @@ def drain(b: socket.socket) -> bytes:
         out += chunk
 
 
+async def received(transport, browser, forwarding=None) -> bytes:
+    """All the browser gets: read until ``forwarding`` (if any) has ended and nothing waits in
+    its socket's buffer; then both ends closed."""
+    data = bytearray()
+    while (forwarding is not None and not forwarding.done()) or transport.get_write_buffer_size():
+        data += drain(browser)
+        await asyncio.sleep(0.005)
+    await asyncio.sleep(0.05)
+    data += drain(browser)
+    transport.close()
+    browser.close()
+    return bytes(data)
+
+
 def test_frames_of_every_length_pass_whole_and_control_frames_are_answered_here():
     sent = [b"x" * 10, bytes(range(200)), b"\x00\xff" * 35_000, b"", "a text", b"y" * 125, b"z" * 126]
     sent.append(bytes(range(256)) * (5 << 12))  # 5 MiB: a frame over many reads, joined once
@@ -68,16 +82,7 @@ def test_frames_of_every_length_pass_whole_and_control_frames_are_answered_here(
             assert up.subprotocol == PROTO
             transport, browser = await sink()
             await up.send(b"\x01\x02 a GUI update \xfe")  # masked as a client's must be
-            forwarding = asyncio.ensure_future(up.forward(transport))
-            data = bytearray()
-            while not forwarding.done() or transport.get_write_buffer_size():
-                data += drain(browser)
-                await asyncio.sleep(0.01)
-            await asyncio.sleep(0.05)
-            data += drain(browser)
-            transport.close()
-            browser.close()
-            return up, bytes(data)
+            return up, await received(transport, browser, asyncio.ensure_future(up.forward(transport)))
 
     up, data = asyncio.run(main())
     assert got_from_browser == [b"\x01\x02 a GUI update \xfe"]
@@ -109,16 +114,7 @@ def test_a_slow_browser_stops_the_reading_then_gets_everything(monkeypatch):
             for _ in range(100):  # the browser reads nothing for 2 s
                 await asyncio.sleep(0.02)
                 most = max(most, transport.get_write_buffer_size())
-            paused = up._paused
-            data = bytearray()
-            while not forwarding.done() or transport.get_write_buffer_size():
-                data += drain(browser)
-                await asyncio.sleep(0.01)
-            await asyncio.sleep(0.05)
-            data += drain(browser)
-            transport.close()
-            browser.close()
-            return paused, most, bytes(data)
+            return up._paused, most, await received(transport, browser, forwarding)
 
     paused, most, data = asyncio.run(main())
     assert paused, "a browser that reads nothing paused the worker's connection"
@@ -146,11 +142,7 @@ def test_a_refused_handshake_and_a_dead_worker_are_told_apart():
             up = await relay.connect(f"ws://127.0.0.1:{port}/", [], 5)
             transport, browser = await sink()
             await asyncio.wait_for(up.forward(transport), 10)
-            await asyncio.sleep(0.05)
-            data = drain(browser)
-            transport.close()
-            browser.close()
-            return up, data
+            return up, await received(transport, browser)
 
     up, data = asyncio.run(main())
     assert up.close_code == 1006 and [f.data for f in frames_in(data)] == [b"first"]
@@ -210,15 +202,7 @@ def test_frames_split_anywhere_across_reads_come_out_whole():
         up._sink = transport
         for k in range(0, len(stream), chunk):
             up.data_received(stream[k : k + chunk])
-        data = bytearray()
-        while transport.get_write_buffer_size():
-            data += drain(browser)
-            await asyncio.sleep(0.001)
-        await asyncio.sleep(0.01)
-        data += drain(browser)
-        transport.close()
-        browser.close()
-        return bytes(data)
+        return await received(transport, browser)
 
     for chunk in (1, 3, 7, 1000, 65_537):
         got = asyncio.run(feed(chunk))
