@@ -148,23 +148,27 @@ _viser_producer = _infra._message_producer
 
 
 _PLAIN = (str, bool, float)  # the scalar types viser's serialisation leaves as they are
+_AS_IS = (str, bool, float, int, type(None))  # ... where the type hint is Any
 _NOT = object()  # a value left to viser's own walk
 
 
 def _any(v: Any, buffers: list[memoryview]) -> Any:
     """A ``Dict[str, Any]`` field's value as viser serialises it, or ``_NOT``: a plain
-    scalar as it is, a C-contiguous array as a placeholder for its appended buffer (a plot's
-    series, an arrow's points), a tuple of those as a tuple. Anything else (ints, numpy
-    scalars, lists, nested dicts) goes to viser's walk, which may convert it."""
+    scalar (str, bool, float, int, None) as it is, a C-contiguous array as a placeholder for
+    its appended buffer (a plot's series, an arrow's points), tuples, lists and str-keyed
+    dicts of those as they are (a plot's ``axes`` and ``scales``). Anything else (numpy
+    scalars, strided arrays, other keys) goes to viser's walk, which converts it."""
     t = type(v)
-    if t in _PLAIN:
+    if t in _AS_IS:
         return v
     if t is np.ndarray and v.flags.c_contiguous:
         buffers.append(v.data)
         return {"__binary_index": len(buffers) - 1, "dtype": v.dtype.str}
-    if t is tuple:
-        out = tuple(_any(x, buffers) for x in v)
-        return _NOT if any(x is _NOT for x in out) else out
+    if t is tuple or t is list:
+        out = [_any(x, buffers) for x in v]
+        return _NOT if any(x is _NOT for x in out) else (tuple(out) if t is tuple else out)
+    if t is dict:
+        return _plain_dict(v, buffers)
     return _NOT
 
 

@@ -242,6 +242,18 @@ def test_a_frame_s_messages_are_serialised_as_viser_serialises_them(monkeypatch)
         M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0), np.ones(3, np.float32))}),  # a plot
         M.SceneNodeUpdateMessage("/force", {"points": np.zeros((1, 2, 3), np.float32)}),  # an arrow
         M.GuiUpdateMessage("a1b2", {"data": (np.arange(2.0),), "title": "CoP", "scale": 2.0}),
+        M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0), np.ones(3)), "marks": 3}),  # an int after arrays
+        M.GuiUpdateMessage("a1b2", {"options": {"nested": (1.0,)}}),
+        M.GuiUpdateMessage(  # a plot's axes and scales: lists and dicts of plain values
+            "a1b2",
+            {
+                "axes": ({"label": "t", "size": 26, "splits": [1.0, 2.0], "grid": {"show": True, "dash": [6, 4]}},),
+                "scales": {"x": {"time": False, "range": [0.5, 10.5]}, "y": {"range": [-1.0, 1.0]}},
+                "padding": (10, 8, 0, 0),
+                "hidden": None,
+            },
+        ),
+        M.GuiUpdateMessage("a1b2", {"series": [[np.arange(2.0), 1], ({"k": np.ones(2, np.float32)},)]}),
     ]
     plain[1].owner = "client-3"
     odd = [  # not plain: viser's own walk converts these (or copies the arrays)
@@ -249,10 +261,11 @@ def test_a_frame_s_messages_are_serialised_as_viser_serialises_them(monkeypatch)
         M.SetOrientationMessage("/body", (1, 0, 0, 0)),
         M.SetSceneNodeVisibilityMessage("/body", np.bool_(True)),
         M.GuiUpdateMessage("a1b2", {"value": 3, "scale": np.float64(2.0)}),
-        M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0), np.ones(3)), "marks": 3}),  # an int after arrays
         M.GuiUpdateMessage("a1b2", {"data": (np.arange(6.0)[::2],)}),  # not contiguous
         M.SceneNodeUpdateMessage("/force", {"points": np.zeros((1, 2, 3), np.float32)[:, :, :2]}),
-        M.GuiUpdateMessage("a1b2", {"options": {"nested": (1.0,)}}),
+        M.GuiUpdateMessage("a1b2", {"axes": [{"size": np.int64(3)}]}),  # a numpy scalar, nested
+        M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0),), "ticks": {1: "one"}}),  # a key not a str, after an array
+        M.GuiUpdateMessage("a1b2", {"splits": [1.0, np.float32(2.0)]}),
     ]
 
     def serialised(messages, fast: bool):
