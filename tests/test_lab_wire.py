@@ -247,7 +247,9 @@ def test_a_frame_s_messages_are_serialised_as_viser_serialises_them(monkeypatch)
         M.GuiUpdateMessage(  # a plot's axes and scales: lists and dicts of plain values
             "a1b2",
             {
-                "axes": ({"label": "t", "size": 26, "splits": [1.0, 2.0], "grid": {"show": True, "dash": [6, 4]}},),
+                "axes": (
+                    {"label": "t", "size": 26, "splits": [1.0, 2.0], "grid": {"show": True, "dash": [6, 4]}},
+                ),
                 "scales": {"x": {"time": False, "range": [0.5, 10.5]}, "y": {"range": [-1.0, 1.0]}},
                 "padding": (10, 8, 0, 0),
                 "hidden": None,
@@ -264,7 +266,7 @@ def test_a_frame_s_messages_are_serialised_as_viser_serialises_them(monkeypatch)
         M.GuiUpdateMessage("a1b2", {"data": (np.arange(6.0)[::2],)}),  # not contiguous
         M.SceneNodeUpdateMessage("/force", {"points": np.zeros((1, 2, 3), np.float32)[:, :, :2]}),
         M.GuiUpdateMessage("a1b2", {"axes": [{"size": np.int64(3)}]}),  # a numpy scalar, nested
-        M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0),), "ticks": {1: "one"}}),  # a key not a str, after an array
+        M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0),), "ticks": {1: "one"}}),  # an int key
         M.GuiUpdateMessage("a1b2", {"splits": [1.0, np.float32(2.0)]}),
     ]
 
