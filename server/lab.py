@@ -84,20 +84,21 @@ class LabView:
         self._frame, self._plots = f, self._plots or plots
 
     def flush(self) -> None:
-        """Send what ``render`` collected, in one ``client.atomic()`` (one wake-up of viser)."""
+        """Send what ``render`` collected: one entry of the client's buffer (``wire.batched``),
+        in one ``client.atomic()`` (one wake-up of viser)."""
         pending, self._pending = self._pending, []
         if self.closed or not pending or wire.gone(self.client):
             return
         t0 = time.thread_time()
-        with self.client.atomic():
+        with self.client.atomic(), wire.batched(self.client):
             for ops, _ in pending:
                 wire.apply(ops)
-        for _, notices in pending:
-            for text in notices:
-                fell = text.startswith("The biped fell")
-                self.client.add_notification(
-                    "Fall" if fell else "Reset", text, auto_close_seconds=4.0, color="red" if fell else "blue"
-                )
+            for _, notices in pending:
+                for text in notices:
+                    fell = text.startswith("The biped fell")
+                    self.client.add_notification(
+                        "Fall" if fell else "Reset", text, auto_close_seconds=4.0, color="red" if fell else "blue"
+                    )
         watch, f = self.watch, self._frame
         if watch is not None and f is not None:  # once for every viewer of this session
             watch.render(f, self._plots)

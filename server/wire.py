@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import threading
 import time
 from collections.abc import AsyncGenerator, Callable, Iterable, Iterator, Sequence
@@ -35,6 +36,7 @@ from viser._gui_handles import GuiMarkdownHandle, GuiUplotHandle
 from viser._scene_handles import SceneNodeHandle
 from viser.infra import _infra
 from viser.infra._async_message_buffer import AsyncMessageBuffer
+from viser.infra._messages import Message as InfraMessage
 from viser.infra._messages import get_type_hints_cached, wire_field_names
 from websockets.asyncio.server import ServerConnection
 from websockets.protocol import Side, State
@@ -133,6 +135,88 @@ def one_wakeup() -> Iterator[None]:
                 loop.call_soon_threadsafe(_wake, buffers)
             except RuntimeError:  # the loop is closed (teardown): nothing to wake, as viser's
                 pass
+
+
+# One entry of a client's buffer per frame, not one per message. viser's ``push`` computes a
+# message's redundancy and entity keys and updates four indices under the buffer's lock, and
+# the window loop undoes it all again: per message, for the ~5-15 messages of every frame of
+# every session. Inside ``batched(client)`` what is queued for that client is collected, in
+# order, into one ``FrameBatch`` pushed at the end; a window lays its messages out as if they
+# had been pushed one by one. viser's culling (a newer message replaces an unsent older one
+# with the same redundancy key, so a client that falls behind gets only the newest) is kept:
+# a batch whose predecessor is still the last, unsent entry of the buffer is merged into it
+# by those keys.
+class FrameBatch(InfraMessage):
+    """One frame's messages to one client, one entry of its buffer (not a viser message type:
+    its name is never on the wire, only the messages it holds)."""
+
+    def __init__(self) -> None:
+        self.messages: list[M.Message] = []
+        self.taken = False  # set (under the buffer's lock) when a window has taken it
+        self.key = f"footlab-frame-{next(_batch_ids)}"
+
+    def redundancy_key(self) -> str:
+        return self.key  # never culled as a whole: merged (``_push_batch``)
+
+    def merge(self, later: list[M.Message]) -> None:
+        """Add ``later``'s messages, each replacing an older one with its redundancy key."""
+        kept: dict[str, M.Message] = {}
+        for m in (*self.messages, *later):
+            key = m.redundancy_key()
+            kept.pop(key, None)  # the newer goes where viser's push would put it: last
+            kept[key] = m
+        self.messages = list(kept.values())
+
+
+_batch_ids = itertools.count()
+_batching = threading.local()
+_queue_message = _infra.WebsockMessageHandler.queue_message
+
+
+def _batching_queue_message(self: _infra.WebsockMessageHandler, message: InfraMessage) -> None:
+    if self is getattr(_batching, "connection", None) and not self._record_handles:
+        _batching.batch.messages.append(message)
+    else:
+        _queue_message(self, message)
+
+
+_infra.WebsockMessageHandler.queue_message = _batching_queue_message  # type: ignore[method-assign]
+
+
+@contextlib.contextmanager
+def batched(client: Any) -> Iterator[None]:
+    """Within this (on one thread), the messages queued for ``client`` go to its buffer as one
+    ``FrameBatch``, pushed at the end."""
+    connection = client._websock_connection
+    buffer = connection.get_message_buffer()
+    if buffer.persistent_messages or getattr(_batching, "connection", None) is not None:
+        yield  # a broadcast buffer keeps its messages for the next client: left to viser
+        return
+    batch = FrameBatch()
+    _batching.connection, _batching.batch = connection, batch
+    try:
+        yield
+    finally:
+        _batching.connection = _batching.batch = None
+        if batch.messages:
+            _push_batch(buffer, batch)
+
+
+def _push_batch(buffer: AsyncMessageBuffer, batch: FrameBatch) -> None:
+    with buffer.buffer_lock:
+        tail = buffer.message_from_id.get(buffer.message_counter - 1)
+        if type(tail) is FrameBatch and not tail.taken:  # the client has not caught up yet
+            tail.merge(batch.messages)
+            return
+    buffer.push(batch)
+
+
+def _unbatched(outgoing: Sequence[InfraMessage]) -> Iterator[M.Message]:
+    for m in outgoing:
+        if type(m) is FrameBatch:
+            yield from m.messages
+        else:
+            yield m  # type: ignore[misc]
 
 
 # One encoding per window, whatever the number of viewers. viser's ``_message_producer``
@@ -240,7 +324,7 @@ def _serializable(message: M.Message, binary_buffers: list[memoryview]) -> dict[
 def _encode(outgoing: Sequence[M.Message], zstd: zstandard.ZstdCompressor) -> bytes:
     """A window on the wire, as viser's producer lays it out (see its docstring)."""
     binary_buffers: list[memoryview] = []
-    serialized = tuple(_serializable(message, binary_buffers) for message in outgoing)
+    serialized = tuple(_serializable(message, binary_buffers) for message in _unbatched(outgoing))
     inner = msgspec.msgpack.encode(
         {
             "messages": serialized,
@@ -321,6 +405,8 @@ async def _window_loop(
                 else:
                     with buffer.buffer_lock:
                         message = buffer.pop_message_locked(last)
+                        if type(message) is FrameBatch:
+                            message.taken = True  # no later frame is merged into it now
                 if message is not None and message.excluded_self_client != client_id:
                     window.append(message)
             buffer.generator_cursors[client_id] = last

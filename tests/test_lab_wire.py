@@ -500,3 +500,87 @@ def test_a_window_written_straight_to_the_socket_is_the_frame_websockets_would_s
         assert got[2 * i] == want and got[2 * i + 1] == want, f"{n} bytes"
     assert len(got[-1]) == 32 << 20
     assert fallbacks == [False, False, False]
+
+
+def test_a_frame_is_one_entry_of_its_client_s_buffer_and_reads_as_if_pushed_one_by_one():
+    """Inside ``wire.batched(client)`` what is queued for that client becomes one entry of its
+    buffer; a window holds its messages in order, the same as viser's buffer would after the
+    same pushes one by one (its culling included: a frame queued before the client took the
+    last is merged, the newest of each key last). Other connections' messages, a broadcast
+    buffer's, and what comes after a window took the entry are pushed as viser pushes them."""
+    import asyncio
+    from types import SimpleNamespace
+
+    import zstandard
+    from viser import _messages as M
+    from viser.infra import _infra
+    from viser.infra._async_message_buffer import AsyncMessageBuffer
+
+    loop = asyncio.new_event_loop()
+
+    class Connection(_infra.WebsockMessageHandler):
+        def __init__(self, persistent: bool = False) -> None:
+            super().__init__()
+            self.buffer = AsyncMessageBuffer(loop, persistent_messages=persistent)
+
+        def get_message_buffer(self) -> AsyncMessageBuffer:
+            return self.buffer
+
+    def pos(name: str, x: float) -> M.Message:
+        return M.SetPositionMessage(name, (x, 0.0, 0.0))
+
+    def text(uuid: str, content: str) -> M.Message:
+        return M.GuiUpdateMessage(uuid, {"content": content, "data": (np.arange(2.0) + len(content),)})
+
+    def frame(connection: Connection, client, messages, elsewhere=()) -> None:
+        with wire.batched(client):
+            for m in messages:
+                connection.queue_message(m)
+            for other, m in elsewhere:
+                other.queue_message(m)
+
+    def window(buffer: AsyncMessageBuffer) -> list:
+        gen = wire.windows(buffer, 1)
+        got = loop.run_until_complete(gen.__anext__())
+        loop.run_until_complete(gen.aclose())
+        return wire.window_messages(wire._encode(got, zstandard.ZstdCompressor()))
+
+    def pushed_one_by_one(messages) -> list:
+        buffer = AsyncMessageBuffer(loop, persistent_messages=False)
+        for m in messages:
+            buffer.push(m)
+        return window(buffer)
+
+    mine, other, broadcast = Connection(), Connection(), Connection(persistent=True)
+    client = SimpleNamespace(_websock_connection=mine)
+    first = [pos("/a", 1.0), pos("/b", 1.0), text("u1", "x")]
+    second = [pos("/b", 2.0), text("u1", "yy"), pos("/c", 2.0)]
+    frame(mine, client, first, elsewhere=[(other, pos("/z", 0.0)), (other, pos("/y", 0.0))])
+    frame(mine, client, second)
+    assert len(mine.buffer.message_from_id) == 1, "two frames before a window: one entry"
+    assert len(other.buffer.message_from_id) == 2, "another client's messages are its own"
+    ours = window(mine.buffer)
+    assert ours == pushed_one_by_one(first + second)
+    assert [m["name"] if "name" in m else m["updates"]["content"] for m in ours] == ["/a", "/b", "yy", "/c"]
+
+    frame(mine, client, [pos("/a", 3.0)])
+    (entry,) = mine.buffer.message_from_id.values()
+    mine.queue_message(pos("/d", 4.0))  # outside a frame: an entry of its own, after it
+    frame(mine, client, [pos("/a", 5.0)])
+    assert len(mine.buffer.message_from_id) == 3, "a frame is merged only into the last entry"
+    one_each = [
+        wire.window_messages(wire._encode([m], zstandard.ZstdCompressor()))[0]
+        for m in (pos("/a", 3.0), pos("/d", 4.0), pos("/a", 5.0))
+    ]
+    # viser would have dropped /a at 3.0 for the newer one; kept, it is overwritten in order
+    assert window(mine.buffer) == one_each
+    assert entry.taken, "a window took it"
+    frame(mine, client, [pos("/a", 6.0)])
+    (fresh,) = mine.buffer.message_from_id.values()
+    assert (
+        fresh is not entry and not fresh.taken and [m.position for m in fresh.messages] == [(6.0, 0.0, 0.0)]
+    )
+
+    frame(broadcast, SimpleNamespace(_websock_connection=broadcast), first)
+    assert [type(m) for m in broadcast.buffer.message_from_id.values()] == [type(m) for m in first]
+    loop.close()
