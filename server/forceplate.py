@@ -30,21 +30,40 @@ STATE_TEXT = {"flat": "flat", "heel": "at its heel edge", "toe": "at its toe edg
 
 
 class PlateTrail:
-    """The last ``TRAIL_SAMPLES`` CoP positions of each foot (forward, lateral; m)."""
+    """The last ``TRAIL_SAMPLES`` CoP positions of each foot (forward, lateral; m), and each
+    point's coordinates in the drawing, formatted once (``drawn``), not at every drawing."""
 
     def __init__(self, feet: tuple[str, ...] = ("left", "right")) -> None:
         self.points = {f: deque(maxlen=TRAIL_SAMPLES) for f in feet}
+        self._drawn: dict[str, tuple[tuple, deque[str]]] = {f: ((), deque(maxlen=TRAIL_SAMPLES)) for f in feet}
+        self._new = dict.fromkeys(feet, 0)  # points added since they were last formatted
 
     def add(self, cop: dict[str, tuple[float, float]]) -> None:
         for f, p in cop.items():
             if math.isfinite(p[0]) and math.isfinite(p[1]):
                 self.points[f].append(p)
+                self._new[f] += 1
             else:  # airborne: the trail restarts when the foot lands
                 self.points[f].clear()
+                self._new[f] = TRAIL_SAMPLES + 1
 
     def clear(self) -> None:
-        for d in self.points.values():
+        for f, d in self.points.items():
             d.clear()
+            self._new[f] = TRAIL_SAMPLES + 1
+
+    def drawn(self, foot: str, cx: float, cy: float, s: float) -> list[str]:
+        """Foot ``foot``'s points as "x,y" in a drawing centred on (``cx``, ``cy``), ``s``
+        units per m (forward is up, the foot's left is to the left)."""
+        key, xy = self._drawn[foot]
+        pts, new = self.points[foot], self._new[foot]
+        if key != (cx, cy, s) or new > TRAIL_SAMPLES:
+            xy = deque((f"{cx - lat * s:.1f},{cy - fwd * s:.1f}" for fwd, lat in pts), maxlen=TRAIL_SAMPLES)
+            self._drawn[foot] = ((cx, cy, s), xy)
+        elif new:
+            xy.extend(f"{cx - lat * s:.1f},{cy - fwd * s:.1f}" for fwd, lat in list(pts)[-new:])
+        self._new[foot] = 0
+        return list(xy)
 
 
 def _mm(v: float) -> str:
@@ -176,7 +195,7 @@ def forceplate_svg(
         pts = trail.points[f]
         n = len(pts)
         if n > 1:
-            xy = [f"{cx - lat * s:.1f},{cy - fwd * s:.1f}" for fwd, lat in pts]
+            xy = trail.drawn(f, cx, cy, s)
             for a, b, op in ((0, n // 3, 0.15), (n // 3, 2 * n // 3, 0.35), (2 * n // 3, n, 0.7)):
                 if b - max(0, a - 1) > 1:
                     p.append(

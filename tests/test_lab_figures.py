@@ -177,6 +177,30 @@ def test_the_trail_has_a_fixed_length_whatever_the_runs_length():
     assert len(trail.points["left"]) == 0, "an airborne foot's trail restarts"
 
 
+def test_the_trail_s_drawn_points_are_its_points_where_the_drawing_puts_them():
+    """``PlateTrail.drawn`` formats each point once; whatever was added, cleared or zoomed
+    since, it reads as every point formatted afresh."""
+    rng = np.random.default_rng(3)
+    trail = PlateTrail()
+
+    def fresh(foot, cx, cy, s):
+        return [f"{cx - lat * s:.1f},{cy - fwd * s:.1f}" for fwd, lat in trail.points[foot]]
+
+    layouts = [(100.0, 120.0, 1700.0), (300.0, 120.0, 1700.0), (100.0, 140.5, 3400.0)]
+    for step in range(400):
+        r = rng.random()
+        if r < 0.03:
+            trail.clear()
+        else:
+            left = (math.nan, math.nan) if r < 0.06 else tuple(rng.normal(0, 0.02, 2))
+            for _ in range(int(rng.integers(1, 40)) if r > 0.97 else 1):  # now and then a burst
+                trail.add({"left": left, "right": tuple(rng.normal(0, 0.02, 2))})
+        if step % 3:  # not drawn every time a point comes: some are formatted in arrears
+            cx, cy, s = layouts[0 if rng.random() < 0.8 else int(rng.integers(1, 3))]
+            for foot in ("left", "right"):
+                assert trail.drawn(foot, cx, cy, s) == fresh(foot, cx, cy, s), step
+
+
 # -- the gain map ------------------------------------------------------------------------------
 
 
