@@ -35,7 +35,9 @@ class PlateTrail:
 
     def __init__(self, feet: tuple[str, ...] = ("left", "right")) -> None:
         self.points = {f: deque(maxlen=TRAIL_SAMPLES) for f in feet}
-        self._drawn: dict[str, tuple[tuple, deque[str]]] = {f: ((), deque(maxlen=TRAIL_SAMPLES)) for f in feet}
+        self._drawn: dict[str, tuple[tuple, deque[str]]] = {
+            f: ((), deque(maxlen=TRAIL_SAMPLES)) for f in feet
+        }
         self._new = dict.fromkeys(feet, 0)  # points added since they were last formatted
 
     def add(self, cop: dict[str, tuple[float, float]]) -> None:

@@ -97,7 +97,10 @@ class LabView:
                 for text in notices:
                     fell = text.startswith("The biped fell")
                     self.client.add_notification(
-                        "Fall" if fell else "Reset", text, auto_close_seconds=4.0, color="red" if fell else "blue"
+                        "Fall" if fell else "Reset",
+                        text,
+                        auto_close_seconds=4.0,
+                        color="red" if fell else "blue",
                     )
         watch, f = self.watch, self._frame
         if watch is not None and f is not None:  # once for every viewer of this session

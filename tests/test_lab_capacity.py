@@ -113,3 +113,53 @@ def test_the_flat_fast_path_gives_the_same_events(monkeypatch):
     fast, full = events(True), events(False)
     assert full and {e["kind"] for e in full} >= {"heel_lift", "toe_lift", "fall"}, full
     assert fast == full
+
+
+def test_a_body_is_sent_where_it_moved_more_than_its_tolerance_from_what_was_last_sent():
+    """Over a rocking run (case independent), the scene sends a body's position (orientation)
+    exactly when some component moved more than ``POSE_TOL`` from the value last sent, every
+    body again after ``resend``, and nothing of a support parked below the floor."""
+    import viser
+
+    from footlab.server.scene import POSE_TOL
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        s = LabSession("m")
+        s.set_case("independent")
+        scene = Scene(server.scene, s)
+        names = {id(node): name for name, node in scene.frames.items()}
+        last: dict[tuple[str, str], np.ndarray] = {}
+        sent_any = 0
+        for i in range(150):
+            if i == 100:
+                scene.resend()
+                last.clear()
+            s.advance(31)
+            f = s.frame()
+            ops: list = []
+            scene.draw(f, ops.append)
+            got = {
+                (names[id(h)], prop): np.array(v)
+                for h, prop, v in ops
+                if id(h) in names and prop != "visible"
+            }
+            expected = {}
+            for name, (pos, quat) in f.poses.items():
+                if name.endswith("_support") and pos[2] <= -0.5:
+                    continue
+                for prop, v, tol in (("position", pos, POSE_TOL[0]), ("wxyz", quat, POSE_TOL[1])):
+                    old = last.get((name, prop))
+                    if old is None or np.max(np.abs(v - old)) > tol:
+                        expected[(name, prop)] = last[(name, prop)] = v.copy()
+            assert got.keys() == expected.keys(), (i, sorted(got), sorted(expected))
+            for key, v in expected.items():
+                np.testing.assert_array_equal(got[key], v)
+            sent_any += bool(got)
+            if i == 100:
+                assert len(got) == 2 * sum(
+                    1 for n, (p, _) in f.poses.items() if not n.endswith("_support") or p[2] > -0.5
+                )
+        assert 10 < sent_any < 150, f"{sent_any} of 150 frames sent a pose: the run should rock and rest"
+    finally:
+        server.stop()
