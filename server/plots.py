@@ -154,13 +154,29 @@ def options(
     }
 
 
+def extents(series: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``extent`` of each row of ``series`` (a series per row, C-contiguous: numpy reduces a
+    row ~10x faster than a column): (min, max) of its finite values, NaN where there are none;
+    two reductions when every value is finite."""
+    lo, hi = series.min(axis=1), series.max(axis=1)
+    for j in np.flatnonzero(~(np.isfinite(lo) & np.isfinite(hi))):  # NaN (airborne) or inf
+        lo[j], hi[j] = extent(series[j])
+    return lo, hi
+
+
+def kept(t: np.ndarray, points: int, dt: float) -> np.ndarray | slice:
+    """Which of the samples at times ``t`` a plot keeps (``decimate``'s rule), as an index."""
+    k = -(-len(t) // points)
+    if k <= 1:
+        return slice(None)
+    keep = np.round(t / dt).astype(np.int64) % k == 0
+    keep[-1] = True
+    return keep
+
+
 def decimate(t: np.ndarray, ys: tuple[np.ndarray, ...], points: int, dt: float) -> tuple[np.ndarray, ...]:
     """``(t, *ys)`` thinned to at most ~``points`` samples (a plot's width holds no more),
     keeping every k-th sample counted from t = 0 (samples ``dt`` apart), so the samples kept
     stay the same as the window scrolls (no shimmer), and the newest one always."""
-    k = -(-len(t) // points)
-    if k <= 1:
-        return (t, *ys)
-    keep = np.round(t / dt).astype(np.int64) % k == 0
-    keep[-1] = True
+    keep = kept(t, points, dt)
     return (t[keep], *(y[keep] for y in ys))

@@ -32,11 +32,13 @@ from footlab.server.content import (
 from footlab.server.forceplate import PlateTrail, forceplate_svg
 from footlab.server.scene import Put
 from footlab.server.session import CASE_LABELS, SAMPLE_DT, DesignView, Frame, LabSession
+from footlab.server.wire import PLOT_DTYPE
 from footlab.sim.biped import FEET
 from footlab.sim.model import plant
 
 PANEL_WIDTH = 400  # px of the left panel: the force plate and plots at a readable size
 PLOT_POINTS = 260  # samples a plot is sent at most: about one per 1.3 px of its width in the panel
+_SCALE = np.array([1.0, 1e3, 1e3, 1e3, 1.0, 1.0, 1e3])  # SERIES as plotted: s, mm (CoP), N m, mrad
 FONT, LARGE_FONT = 12, 17  # px of plot and figure labels, normal and Large text
 LARGE_CSS = (
     "<style>:root{--mantine-scale:1.3 !important}.footlab-readout{font-size:1.35em !important}</style>"
@@ -301,38 +303,32 @@ class Readouts:
         }
 
     def _draw_plots(self, session: LabSession, f: Frame, put: Put) -> None:
-        p = session.plots()
-        t = p["t"]
-        if len(t) < 2:
+        # The whole window in a few numpy calls, not a few per series (numpy's per-call cost
+        # was most of a plot round): the ranges from every sample, one thinning for all.
+        series = session.plot_rows().T.copy()  # a series per row
+        if series.shape[1] < 2:
             return
-        half = session.params.foot_length / 2 * 1e3
+        lo, hi = ((v * _SCALE).tolist() for v in plots.extents(series))  # scaling keeps the order
+        keep = plots.kept(series[0], PLOT_POINTS, SAMPLE_DT)
+        shown = (series[:, keep] * _SCALE[:, None]).astype(PLOT_DTYPE)
         limits = self._limits(f)
-        series = {
-            "cop": (
-                self.plot_cop,
-                (p["cop_left"] * 1e3, p["cop_right"] * 1e3, p["cop_joint"] * 1e3),
-                1.0,
-                (-1.1 * half, 1.1 * half),
-                "mm",
-            ),
-            "tau": (
-                self.plot_tau,
-                (p["tau_left"], p["tau_right"]),
-                0.1,
-                (-1.2 * self.edge_torque, 1.2 * self.edge_torque),
-                "N m",
-            ),
+        half = session.params.foot_length / 2 * 1e3
+        plotted = {
+            "cop": (self.plot_cop, (1, 2, 3), 1.0, (-1.1 * half, 1.1 * half), "mm"),
+            "tau": (self.plot_tau, (4, 5), 0.1, (-1.2 * self.edge_torque, 1.2 * self.edge_torque), "N m"),
             "theta": (
                 self.plot_theta,
-                (p["theta"] * 1e3,),
+                (6,),
                 0.1,
                 (-1.2 * self.lean_limit * 1e3, 1.2 * self.lean_limit * 1e3),
                 "mrad",
             ),
         }
-        for key, (handle, ys, min_half, fixed, unit) in series.items():
-            lo, hi = plots.extent(*ys)
-            ax = plots.axis(lo, hi, min_half, fixed if self.fixed_axes else None, self._axes.get(key))
+        for key, (handle, cols, min_half, fixed, unit) in plotted.items():
+            finite = [c for c in cols if lo[c] == lo[c]]  # NaN: a series with no finite value
+            lo_c = min(lo[c] for c in finite) if finite else math.nan
+            hi_c = max(hi[c] for c in finite) if finite else math.nan
+            ax = plots.axis(lo_c, hi_c, min_half, fixed if self.fixed_axes else None, self._axes.get(key))
             self._axes[key] = ax
             opt_key = (ax, limits[key], self.font)
             if self._texts.get(f"{key}.opts") != opt_key:  # new options only when the axis moved
@@ -340,4 +336,4 @@ class Readouts:
                 opts = plots.options(ax, unit, self.font, limits[key])
                 for prop in ("scales", "axes", "padding"):
                     self.put_if_changed(handle, prop, f"{key}.{prop}", opts[prop], put)
-            put((handle, "data", plots.decimate(t, ys, PLOT_POINTS, SAMPLE_DT)))
+            put((handle, "data", (shown[0], *(shown[c] for c in cols))))

@@ -156,14 +156,21 @@ class Frame:
 
 
 class Ring:
-    """Fixed-size ring buffer of samples (one row per SAMPLE_DT of sim time)."""
+    """Fixed-size ring buffer of ``n`` samples (one row per SAMPLE_DT of sim time). With
+    ``doubled`` each row is written twice, ``n`` rows apart, so the last ``n`` rows are always
+    one block: ``view`` is one copy instead of a concatenation (the plots' ring, read 10 times
+    a second; the export's is read once)."""
 
-    def __init__(self, n: int, cols: int):
-        self.a = np.full((n, cols), np.nan)
+    def __init__(self, n: int, cols: int, doubled: bool = False):
+        self.k, self.doubled = n, doubled
+        self.a = np.full((2 * n if doubled else n, cols), np.nan)
         self.n = 0  # rows written in total
 
     def push(self, row) -> None:
-        self.a[self.n % len(self.a)] = row
+        i = self.n % self.k
+        self.a[i] = row
+        if self.doubled:
+            self.a[i + self.k] = self.a[i]
         self.n += 1
 
     def clear(self) -> None:
@@ -171,12 +178,14 @@ class Ring:
         self.n = 0
 
     def view(self) -> np.ndarray:
-        """Rows oldest first."""
-        k = len(self.a)
+        """Rows oldest first (a copy)."""
+        k = self.k
         if self.n <= k:
             return self.a[: self.n].copy()
         i = self.n % k
-        return np.concatenate([self.a[i:], self.a[:i]])
+        if self.doubled:
+            return self.a[i : i + k].copy()
+        return np.concatenate([self.a[i:k], self.a[:i]])
 
 
 def _check_case(case) -> str:
@@ -265,7 +274,7 @@ class LabSession:
         self.contact = dict.fromkeys(FEET, "flat")  # the sim's state, or heel/toe at a support edge
         self.events: deque[dict] = deque(maxlen=500)  # the latest contact, fall and settings events
         cols = len(SERIES) + 2 + len(SETTING_COLUMNS)
-        self.ring = Ring(int(round(WINDOW / SAMPLE_DT)) + 1, cols)
+        self.ring = Ring(int(round(WINDOW / SAMPLE_DT)) + 1, cols, doubled=True)
         self.history = Ring(int(round(HISTORY / SAMPLE_DT)), cols)  # export: the last minute
         self._pending: list[str] = []
         self._last_sample = -math.inf
@@ -597,12 +606,18 @@ class LabSession:
                 stopped=self.stopped,
             )
 
-    def plots(self) -> dict[str, np.ndarray]:
-        """The rolling window (the last WINDOW s of sim time), one array per SERIES name."""
+    def plot_rows(self) -> np.ndarray:
+        """The rolling window (the last WINDOW s of sim time): a row per sample, oldest first,
+        a column per SERIES name (a copy)."""
         with self.lock:
             a = self.ring.view()
-        if len(a):
-            a = a[a[:, 0] >= a[-1, 0] - WINDOW]
+        if len(a):  # sim time only grows (a reset clears the ring)
+            a = a[np.searchsorted(a[:, 0], a[-1, 0] - WINDOW) :]
+        return a[:, : len(SERIES)]
+
+    def plots(self) -> dict[str, np.ndarray]:
+        """The rolling window (the last WINDOW s of sim time), one array per SERIES name."""
+        a = self.plot_rows()
         return {name: a[:, i] for i, name in enumerate(SERIES)}
 
     def gain_map(self) -> dict[str, tuple[float, float] | None]:

@@ -18,9 +18,9 @@ from footlab.server import gains
 from footlab.server.camera import PRESETS, View, frame, geom_corners, inside, project
 from footlab.server.content import MAP_C, MAP_LIM, gain_map_svg
 from footlab.server.forceplate import PX_PER_MM, PlateTrail, forceplate_svg
-from footlab.server.plots import axis, decimate, extent, options
+from footlab.server.plots import axis, decimate, extent, extents, options
 from footlab.server.scene import marker_offset
-from footlab.server.session import LabSession
+from footlab.server.session import LabSession, Ring
 from footlab.sim.design import design
 from footlab.sim.model import plant
 from footlab.sim.params import BalanceParams
@@ -90,6 +90,33 @@ def test_a_plot_is_thinned_to_its_width_with_the_same_samples_as_it_scrolls():
     common = np.intersect1d(np.round(td / dt), np.round(later / dt))
     assert len(common) >= len(td) - 2
     assert len(decimate(t[:100], (y[:100],), 260, dt)[0]) == 100  # short enough: every sample
+
+
+def test_the_ranges_of_many_series_at_once_are_each_series_own():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        series = rng.normal(0, 10, (7, int(rng.integers(2, 40))))
+        for row in rng.choice(7, int(rng.integers(0, 4)), replace=False):  # airborne, or worse
+            cells = rng.random(series.shape[1]) < rng.choice([0.3, 1.0])
+            series[row, cells] = rng.choice([np.nan, np.inf, -np.inf])
+        lo, hi = extents(series)
+        for j, row in enumerate(series):
+            want = extent(row)
+            assert (lo[j], hi[j]) == want or (np.isnan(want[0]) and np.isnan(lo[j]) and np.isnan(hi[j]))
+
+
+def test_a_doubled_ring_reads_as_the_plain_one_and_as_the_last_samples():
+    """The plots' ring writes each row twice so its window is one block; it must read as the
+    plain ring and as a list of the last ``n`` rows, through wrap-arounds and clears."""
+    rng = np.random.default_rng(11)
+    plain, doubled, rows = Ring(5, 3), Ring(5, 3, doubled=True), []
+    for i in range(200):
+        if rng.random() < 0.03:
+            plain.clear(), doubled.clear(), rows.clear()
+        row = (float(i), *rng.normal(size=2))
+        plain.push(row), doubled.push(row), rows.append(row)
+        want = np.array(rows[-5:])
+        assert np.array_equal(doubled.view(), want) and np.array_equal(plain.view(), want), i
 
 
 @given(st.floats(-0.2, 0.2), st.sampled_from([1.0, 5.0, 20.0, 50.0]))
