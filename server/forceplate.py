@@ -39,6 +39,9 @@ class PlateTrail:
             f: ((), deque(maxlen=TRAIL_SAMPLES)) for f in feet
         }
         self._new = dict.fromkeys(feet, 0)  # points added since they were last formatted
+        # Bumped by each clear, which may come from another thread (Reset) in the middle of
+        # a drawing: what that drawing formatted is then stale, whatever it counted.
+        self._cleared = dict.fromkeys(feet, 0)
 
     def add(self, cop: dict[str, tuple[float, float]]) -> None:
         for f, p in cop.items():
@@ -47,21 +50,24 @@ class PlateTrail:
                 self._new[f] += 1
             else:  # airborne: the trail restarts when the foot lands
                 self.points[f].clear()
-                self._new[f] = TRAIL_SAMPLES + 1
+                self._cleared[f] += 1
 
     def clear(self) -> None:
         for f, d in self.points.items():
             d.clear()
-            self._new[f] = TRAIL_SAMPLES + 1
+            self._cleared[f] += 1
 
     def drawn(self, foot: str, cx: float, cy: float, s: float) -> list[str]:
         """Foot ``foot``'s points as "x,y" in a drawing centred on (``cx``, ``cy``), ``s``
         units per m (forward is up, the foot's left is to the left)."""
+        layout = (cx, cy, s, self._cleared[foot])
         key, xy = self._drawn[foot]
         pts, new = self.points[foot], self._new[foot]
-        if key != (cx, cy, s) or new > TRAIL_SAMPLES:
-            xy = deque((f"{cx - lat * s:.1f},{cy - fwd * s:.1f}" for fwd, lat in pts), maxlen=TRAIL_SAMPLES)
-            self._drawn[foot] = ((cx, cy, s), xy)
+        if key != layout or new > TRAIL_SAMPLES:
+            xy = deque(
+                (f"{cx - lat * s:.1f},{cy - fwd * s:.1f}" for fwd, lat in list(pts)), maxlen=TRAIL_SAMPLES
+            )
+            self._drawn[foot] = (layout, xy)
         elif new:
             xy.extend(f"{cx - lat * s:.1f},{cy - fwd * s:.1f}" for fwd, lat in list(pts)[-new:])
         self._new[foot] = 0

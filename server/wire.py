@@ -143,10 +143,12 @@ def one_wakeup() -> Iterator[None]:
 # the window loop undoes it all again: per message, for the ~5-15 messages of every frame of
 # every session. Inside ``batched(client)`` what is queued for that client is collected, in
 # order, into one ``FrameBatch`` pushed at the end; a window lays its messages out as if they
-# had been pushed one by one. viser's culling (a newer message replaces an unsent older one
-# with the same redundancy key, so a client that falls behind gets only the newest) is kept:
-# a batch whose predecessor is still the last, unsent entry of the buffer is merged into it
-# by those keys.
+# had been pushed one by one. The wire keeps the order in which messages were queued, across
+# threads too: a GUI callback's message for that client, queued while a frame is collected,
+# first pushes what the frame has so far. viser's culling (a newer message replaces an unsent
+# older one with the same redundancy key, so a client that falls behind gets only the newest;
+# a removal drops the updates of its entity) is kept: a batch whose predecessor is still the
+# last, unsent entry of the buffer is merged into it by the same rules.
 class FrameBatch(InfraMessage):
     """One frame's messages to one client, one entry of its buffer (not a viser message type:
     its name is never on the wire, only the messages it holds)."""
@@ -160,9 +162,15 @@ class FrameBatch(InfraMessage):
         return self.key  # never culled as a whole: merged (``_push_batch``)
 
     def merge(self, later: list[M.Message]) -> None:
-        """Add ``later``'s messages, each replacing an older one with its redundancy key."""
+        """Add ``later``'s messages as viser's ``push`` would add them one by one: each
+        replaces an older one with its redundancy key, and a removal drops the older updates
+        of its entity."""
         kept: dict[str, M.Message] = {}
         for m in (*self.messages, *later):
+            if m.lifecycle_phase == "remove" and m.entity_type is not None and m.entity_id_field:
+                gone = (m.entity_type, getattr(m, m.entity_id_field))
+                for k in [k for k, o in kept.items() if o.lifecycle_phase and o.entity_state_key() == gone]:
+                    del kept[k]
             key = m.redundancy_key()
             kept.pop(key, None)  # the newer goes where viser's push would put it: last
             kept[key] = m
@@ -170,14 +178,23 @@ class FrameBatch(InfraMessage):
 
 
 _batch_ids = itertools.count()
-_batching = threading.local()
+_batching = threading.local()  # .connection: the one this thread collects a frame for
 _queue_message = _infra.WebsockMessageHandler.queue_message
 
 
 def _batching_queue_message(self: _infra.WebsockMessageHandler, message: InfraMessage) -> None:
-    if self is getattr(_batching, "connection", None) and not self._record_handles:
-        _batching.batch.messages.append(message)
-    else:
+    lock = self.__dict__.get("_footlab_lock")
+    if lock is None or self._record_handles:
+        _queue_message(self, message)
+        return
+    with lock:
+        batch: FrameBatch | None = self.__dict__.get("_footlab_batch")
+        if batch is not None and getattr(_batching, "connection", None) is self:
+            batch.messages.append(message)
+            return
+        if batch is not None and batch.messages:  # another thread: the frame so far goes first
+            self._footlab_batch = FrameBatch()  # type: ignore[attr-defined]
+            _push_batch(self.get_message_buffer(), batch)
         _queue_message(self, message)
 
 
@@ -187,20 +204,31 @@ _infra.WebsockMessageHandler.queue_message = _batching_queue_message  # type: ig
 @contextlib.contextmanager
 def batched(client: Any) -> Iterator[None]:
     """Within this (on one thread), the messages queued for ``client`` go to its buffer as one
-    ``FrameBatch``, pushed at the end."""
+    ``FrameBatch``, pushed at the end (or, what was collected so far, when another thread
+    queues a message for ``client`` meanwhile)."""
     connection = client._websock_connection
     buffer = connection.get_message_buffer()
     if buffer.persistent_messages or getattr(_batching, "connection", None) is not None:
         yield  # a broadcast buffer keeps its messages for the next client: left to viser
         return
-    batch = FrameBatch()
-    _batching.connection, _batching.batch = connection, batch
+    lock = connection.__dict__.setdefault("_footlab_lock", threading.Lock())
+    with lock:
+        if connection.__dict__.get("_footlab_batch") is not None:  # another thread collects one
+            lock = None
+        else:
+            connection._footlab_batch = FrameBatch()
+    if lock is None:
+        yield
+        return
+    _batching.connection = connection
     try:
         yield
     finally:
-        _batching.connection = _batching.batch = None
-        if batch.messages:
-            _push_batch(buffer, batch)
+        _batching.connection = None
+        with lock:
+            batch = connection.__dict__.pop("_footlab_batch")
+            if batch.messages:
+                _push_batch(buffer, batch)
 
 
 def _push_batch(buffer: AsyncMessageBuffer, batch: FrameBatch) -> None:

@@ -92,6 +92,34 @@ def test_a_plot_is_thinned_to_its_width_with_the_same_samples_as_it_scrolls():
     assert len(decimate(t[:100], (y[:100],), 260, dt)[0]) == 100  # short enough: every sample
 
 
+def test_a_trail_cleared_while_it_is_drawn_is_drawn_afresh_next_time():
+    """A Reset clears the trail on the actions thread, possibly while the scheduler thread
+    draws it: the next drawing must not keep the points formatted before the clear."""
+    from collections import deque
+
+    trail = PlateTrail()
+    for i in range(5):
+        trail.add({"left": (i * 1e-3, 0.0), "right": (0.0, 0.0)})
+    trail.drawn("left", 100.0, 120.0, 1700.0)
+    trail.add({"left": (9e-3, 0.0), "right": (0.0, 0.0)})
+
+    class ClearedMidway(deque):  # the Reset lands as the drawing reads the new points
+        armed = True
+
+        def __iter__(self):
+            if self.armed:
+                self.armed = False
+                trail.clear()
+            return super().__iter__()
+
+    trail.points["left"] = ClearedMidway(trail.points["left"], maxlen=trail.points["left"].maxlen)
+    trail.drawn("left", 100.0, 120.0, 1700.0)
+    for i in range(3):
+        trail.add({"left": (-i * 1e-3, 1e-3), "right": (0.0, 0.0)})
+    want = [f"{100.0 - lat * 1700.0:.1f},{120.0 - fwd * 1700.0:.1f}" for fwd, lat in trail.points["left"]]
+    assert trail.drawn("left", 100.0, 120.0, 1700.0) == want
+
+
 def test_the_ranges_of_many_series_at_once_are_each_series_own():
     rng = np.random.default_rng(7)
     for _ in range(200):

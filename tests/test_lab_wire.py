@@ -583,4 +583,26 @@ def test_a_frame_is_one_entry_of_its_client_s_buffer_and_reads_as_if_pushed_one_
 
     frame(broadcast, SimpleNamespace(_websock_connection=broadcast), first)
     assert [type(m) for m in broadcast.buffer.message_from_id.values()] == [type(m) for m in first]
+
+    # A removal merged into a frame the client has not taken drops that entity's updates, as
+    # viser's push does.
+    window(mine.buffer)
+    frame(mine, client, [pos("/r", 1.0), pos("/s", 1.0)])
+    frame(mine, client, [M.RemoveSceneNodeMessage("/r")])
+    assert window(mine.buffer) == pushed_one_by_one(
+        [pos("/r", 1.0), pos("/s", 1.0), M.RemoveSceneNodeMessage("/r")]
+    )
+
+    # Another thread's message for the client, queued while a frame is collected, goes on the
+    # wire where it was queued: after what the frame had queued before it, before the rest.
+    import threading
+
+    with wire.batched(client):
+        mine.queue_message(pos("/a", 7.0))
+        callback = threading.Thread(target=mine.queue_message, args=(text("u2", "from a callback"),))
+        callback.start()
+        callback.join()
+        mine.queue_message(pos("/b", 8.0))
+    got = window(mine.buffer)
+    assert [m.get("name") or m["updates"]["content"] for m in got] == ["/a", "from a callback", "/b"]
     loop.close()
