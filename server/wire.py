@@ -184,15 +184,16 @@ _queue_message = _infra.WebsockMessageHandler.queue_message
 
 def _batching_queue_message(self: _infra.WebsockMessageHandler, message: InfraMessage) -> None:
     lock = self.__dict__.get("_footlab_lock")
-    if lock is None or self._record_handles:
+    if lock is None:
         _queue_message(self, message)
         return
     with lock:
         batch: FrameBatch | None = self.__dict__.get("_footlab_batch")
-        if batch is not None and getattr(_batching, "connection", None) is self:
+        if batch is not None and getattr(_batching, "connection", None) is self and not self._record_handles:
             batch.messages.append(message)
             return
-        if batch is not None and batch.messages:  # another thread: the frame so far goes first
+        # Another thread's message, or one viser records: the frame so far goes first.
+        if batch is not None and batch.messages:
             self._footlab_batch = FrameBatch()  # type: ignore[attr-defined]
             _push_batch(self.get_message_buffer(), batch)
         _queue_message(self, message)
@@ -213,11 +214,10 @@ def batched(client: Any) -> Iterator[None]:
         return
     lock = connection.__dict__.setdefault("_footlab_lock", threading.Lock())
     with lock:
-        if connection.__dict__.get("_footlab_batch") is not None:  # another thread collects one
-            lock = None
-        else:
+        collecting = connection.__dict__.get("_footlab_batch") is None  # else another thread is
+        if collecting:
             connection._footlab_batch = FrameBatch()
-    if lock is None:
+    if not collecting:
         yield
         return
     _batching.connection = connection

@@ -605,4 +605,14 @@ def test_a_frame_is_one_entry_of_its_client_s_buffer_and_reads_as_if_pushed_one_
         mine.queue_message(pos("/b", 8.0))
     got = window(mine.buffer)
     assert [m.get("name") or m["updates"]["content"] for m in got] == ["/a", "from a callback", "/b"]
+
+    # A message viser records (a scene serializer registered meanwhile) is queued as viser
+    # queues it, after what the frame had before it.
+    recorded: list = []
+    with wire.batched(client):
+        mine.queue_message(pos("/c", 9.0))
+        mine._record_handles.append(SimpleNamespace(_insert_message=recorded.append))
+        mine.queue_message(pos("/d", 9.0))
+    mine._record_handles.clear()
+    assert [m["name"] for m in window(mine.buffer)] == ["/c", "/d"] and [m.name for m in recorded] == ["/d"]
     loop.close()
