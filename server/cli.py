@@ -330,6 +330,17 @@ def _design(args: argparse.Namespace) -> dict:
     return {"results": results}
 
 
+# A child's first lines: on Linux it is ended when the thread that started it ends (with the
+# server, even one killed outright). A first start's compile, minutes of a core, was seen
+# left running after its server stopped, taking that core from the next one.
+DIE_WITH_PARENT = (
+    "import ctypes, os, signal, sys\n"
+    "if sys.platform == 'linux':\n"
+    "    ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG\n"
+    "    if os.getppid() != {parent}: sys.exit(0)  # the server ended before that line\n"
+)
+
+
 def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
     """Build the designer's kernels for ``feet`` (``sim.design.prepare``), saying so if it
     took a compile. ``child``: in a child process, which fills numba's disk cache and exits;
@@ -337,7 +348,7 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
     every size in memory and holding the GIL and the compiler's memory meanwhile."""
     t = time.perf_counter()
     if child:
-        code = f"from footlab.sim.design import prepare; prepare({feet!r})"
+        code = f"{DIE_WITH_PARENT.format(parent=os.getpid())}from footlab.sim.design import prepare; prepare({feet!r})"
         r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         if r.returncode:
             last = (r.stderr.strip().splitlines() or ["?"])[-1]

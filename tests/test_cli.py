@@ -185,6 +185,30 @@ def test_serve_answers_healthz():
         proc.stderr.close()
 
 
+@pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
+def test_the_background_compile_ends_with_the_server(tmp_path):
+    """The first start's background compile (a child process, minutes of a core) does not
+    outlive the server, even one killed outright: here a process that starts a child as
+    ``serve`` does, from a thread, and then dies without any clean-up."""
+    pid_file = tmp_path / "child.pid"
+    child = f"open({str(pid_file)!r}, 'w').write(str(os.getpid())); import time; time.sleep(60)"
+    server = (
+        "import os, subprocess, sys, threading, time\n"
+        "from footlab.server.cli import DIE_WITH_PARENT\n"
+        f"code = DIE_WITH_PARENT.format(parent=os.getpid()) + {child!r}\n"
+        "threading.Thread(target=subprocess.run, args=([sys.executable, '-c', code],), daemon=True).start()\n"
+        f"while not os.path.exists({str(pid_file)!r}): time.sleep(0.05)\n"
+        "time.sleep(0.2)\n"
+        "os._exit(0)\n"
+    )
+    subprocess.run([sys.executable, "-c", server], timeout=60, check=True)
+    pid = int(pid_file.read_text())
+    deadline = time.monotonic() + 10
+    while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not Path(f"/proc/{pid}").exists(), "the compile's child outlived its server"
+
+
 # --- footlab design --table: CSV in, JSON or CSV out ----------------------------------------
 
 TABLE_CSV = "ml,ts,Q0,Q1,Q2,Q3,R0,R1\n34.29,0.001,1,1,1,1,1,1\n30,0.002,1,1,0,0,1,1\n40,0.005,1,1,10,10,2,2\n"
