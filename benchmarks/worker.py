@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import gc
 import multiprocessing
 import os
 import sys
@@ -54,13 +53,12 @@ def main() -> int:
     args = ap.parse_args()
 
     from footlab.server.lab import Lab
-    from footlab.server.labworker import thread_cpu
+    from footlab.server.labworker import settle, thread_cpu, warm_up
 
     n = args.tabs
+    warm_up()  # as a worker starts (server/labworker.py)
     lab = Lab(max_sessions=n)
-    sys.setswitchinterval(0.001)  # as a worker (server/labworker.py)
-    gc.collect()
-    gc.freeze()
+    settle()
     urls = [f"ws://127.0.0.1:{lab.port}/s/{lab.registry.reserve()}/x" for _ in range(n)]
     child = multiprocessing.get_context("spawn").Process(
         target=tabs, args=(urls, CASES[args.cases], args.seconds + 6.0)

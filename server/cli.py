@@ -330,15 +330,12 @@ def _design(args: argparse.Namespace) -> dict:
     return {"results": results}
 
 
-# A child's first lines: on Linux it is ended when the thread that started it ends (with the
-# server, even one killed outright). A first start's compile, minutes of a core, was seen
-# left running after its server stopped, taking that core from the next one.
-DIE_WITH_PARENT = (
-    "import ctypes, os, signal, sys\n"
-    "if sys.platform == 'linux':\n"
-    "    ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG\n"
-    "    if os.getppid() != {parent}: sys.exit(0)  # the server ended before that line\n"
-)
+def child_command(code: str) -> list[str]:
+    """The command that runs Python ``code`` in a child process that ends with this one (on
+    Linux; ``labworker.die_with_parent``): a compile left running after its server stopped
+    was seen holding a core for minutes."""
+    prefix = f"from footlab.server.labworker import die_with_parent; die_with_parent({os.getpid()}); "
+    return [sys.executable, "-c", prefix + code]
 
 
 def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
@@ -348,8 +345,8 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
     every size in memory and holding the GIL and the compiler's memory meanwhile."""
     t = time.perf_counter()
     if child:
-        code = f"{DIE_WITH_PARENT.format(parent=os.getpid())}from footlab.sim.design import prepare; prepare({feet!r})"
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        code = f"from footlab.sim.design import prepare; prepare({feet!r})"
+        r = subprocess.run(child_command(code), capture_output=True, text=True)
         if r.returncode:
             last = (r.stderr.strip().splitlines() or ["?"])[-1]
             print(f"footlab: could not build the LQR solver for {what} ({last})", file=sys.stderr)

@@ -255,13 +255,36 @@ class Load:
 # -- the worker process ----------------------------------------------------------------------
 
 
-def _die_with_parent() -> None:
-    """Ask Linux to SIGTERM this process when its parent (the supervisor) dies."""
+def die_with_parent(parent: int = 0) -> None:
+    """Ask Linux to SIGTERM this process when the thread that started it ends (with its
+    process, even one killed outright); ``parent``: exit now if that process is gone already."""
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+    if parent and os.getppid() != parent:
+        sys.exit(0)
+
+
+def warm_up() -> None:
+    """Load what a first session would wait for: the designer's kernels (from numba's disk
+    cache: the supervisor built them) and the biped's compiled standing steps."""
+    from footlab.sim.design import prepare
+    from footlab.sim.mujoco_sim import BipedSim
+
+    prepare([2])
+    BipedSim(controller=[[0.0] * 4] * 2).step(1)
+
+
+def settle() -> None:
+    """The worker's interpreter settings, once its server is up (``benchmarks/worker.py``
+    uses them too). A GIL switch every 1 ms instead of 5: the scheduler thread gets the GIL
+    back quickly when viser's event loop or a GUI action holds it, so the physics keeps its
+    beat. What exists now is frozen: the collector never walks it again."""
+    sys.setswitchinterval(0.001)
+    gc.collect()
+    gc.freeze()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -270,22 +293,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", required=True, help="WorkerConfig as JSON")
     ap.add_argument("--parent", type=int, default=0, help="pid of the supervisor")
     args = ap.parse_args(argv)
-    _die_with_parent()
+    die_with_parent()
     big_blocks_by_mmap()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: footlab lab worker: %(message)s")
     config = WorkerConfig(**json.loads(args.config))
-    from footlab.sim.design import prepare
-
-    prepare([2])  # the designer's kernels, from numba's disk cache (the supervisor built them)
-    from footlab.sim.mujoco_sim import BipedSim
-
-    BipedSim(controller=[[0.0] * 4] * 2).step(1)  # compiles its standing steps before a student waits
+    warm_up()
     node = LabNode(config)
-    # A switch every 1 ms instead of 5: the scheduler thread gets the GIL back quickly when
-    # viser's event loop or a GUI action holds it, so the physics keeps its beat.
-    sys.setswitchinterval(0.001)
-    gc.collect()
-    gc.freeze()
+    settle()
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -61,8 +61,6 @@ class Ticker:
         self.session, self.render, self.on_stop, self.flush = session, render, on_stop, flush
         self.costs = costs or Costs()
         self.active = True
-        self.idle = threading.Event()  # set while the scheduler is not inside this session
-        self.idle.set()
         self.owed = 0.0  # sim seconds due but not yet stepped
         self.last: float | None = None
         self.ticks = 0
@@ -148,6 +146,9 @@ class Ticker:
         return rtf, rate
 
 
+PHASES = ("step", "draw", "send")
+
+
 class Scheduler(threading.Thread):
     """A worker thread that runs many sessions: each tick (``scene_hz``) every session
     steps its physics up to real time (times its time scale) and renders; plots every
@@ -167,6 +168,7 @@ class Scheduler(threading.Thread):
         self.stop_event = threading.Event()
         self._lock = threading.Lock()
         self._tickers: list[Ticker] = []
+        self.current: Ticker | None = None  # the session this thread is inside, if any
         self.phase_ms = {"step": 0.0, "draw": 0.0, "send": 0.0}  # wall time per tick, smoothed
 
     def __len__(self) -> int:
@@ -188,7 +190,9 @@ class Scheduler(threading.Thread):
             if ticker in self._tickers:
                 self._tickers.remove(ticker)
         if threading.current_thread() is not self:
-            ticker.idle.wait(timeout)
+            deadline = time.monotonic() + timeout
+            while self.current is ticker and time.monotonic() < deadline:
+                time.sleep(0.001)
 
     def stop(self, timeout: float = 2.0) -> None:
         self.stop_event.set()
@@ -206,13 +210,11 @@ class Scheduler(threading.Thread):
             # Sent last, under one wake-up of viser's loop (``wire.one_wakeup``), it writes
             # them while this thread sleeps until the next beat.
             marks = [time.perf_counter()]
-            for phase in (self._step, self._draw, self._send):
-                with wire.one_wakeup() if phase == self._send else contextlib.nullcontext():
-                    for t in tickers:
-                        if t.active:
-                            phase(t)
+            for phase in PHASES:
+                with wire.one_wakeup() if phase == "send" else contextlib.nullcontext():
+                    self._each(tickers, phase)
                 marks.append(time.perf_counter())
-            for i, name in enumerate(("step", "draw", "send")):  # wall ms per tick, smoothed
+            for i, name in enumerate(PHASES):  # wall ms per tick, smoothed
                 self.phase_ms[name] = 0.9 * self.phase_ms[name] + 0.1 * (marks[i + 1] - marks[i]) * 1e3
             deadline += self.period
             now = time.perf_counter()
@@ -220,25 +222,26 @@ class Scheduler(threading.Thread):
                 deadline = now
             self.stop_event.wait(max(0.0, deadline - now))
 
-    def _guarded(self, t: Ticker, fn) -> None:
-        t.idle.clear()
-        try:
-            fn()
-        except Exception:  # escaped a tick's own guards: this session stops, not the thread
-            log.exception("lab scheduler: session %s stops", t.session.sid)
-            t.active = False
-            self.remove(t)
-        finally:
-            t.idle.set()
-
-    def _step(self, t: Ticker) -> None:
-        self._guarded(t, lambda: t.step(time.perf_counter()))
-
-    def _draw(self, t: Ticker) -> None:
-        self._guarded(t, lambda: t.draw(time.perf_counter(), self.plot_every))
-
-    def _send(self, t: Ticker) -> None:
-        self._guarded(t, t.send)
+    def _each(self, tickers: list[Ticker], phase: str) -> None:
+        """One phase of every active session. ``current`` is set before ``active`` is read
+        and ``remove`` clears ``active`` before it reads ``current``: one of them sees the
+        other's write, so a removed session is either skipped or waited for."""
+        every = self.plot_every
+        for t in tickers:
+            self.current = t
+            if not t.active:
+                continue
+            try:
+                if phase == "step":
+                    t.step(time.perf_counter())
+                elif phase == "draw":
+                    t.draw(time.perf_counter(), every)
+                else:
+                    t.send()
+            except Exception:  # escaped a tick's own guards: this session stops, not the thread
+                log.exception("lab scheduler: session %s stops", t.session.sid)
+                self.remove(t)
+        self.current = None
 
 
 def full_message(cap: int) -> str:

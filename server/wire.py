@@ -13,7 +13,7 @@ that changes them fails there, not in a browser.
 
 The rest is also about viser's costs: one wake-up of its event loop per send phase
 (``one_wakeup``), a frame's messages one entry of its client's buffer (``batched``), plain
-messages serialised directly (``_serializable``), a window sent as soon as its messages are
+a window encoded by msgspec in one call (``_Window``), a window sent as soon as its messages are
 in (``windows``), and a broadcast window encoded once for all the viewers of a watch
 (``_shared_producer``).
 """
@@ -248,115 +248,110 @@ def _unbatched(outgoing: Sequence[InfraMessage]) -> Iterator[M.Message]:
             yield m  # type: ignore[misc]
 
 
-# One encoding per window, whatever the number of viewers. viser's ``_message_producer``
-# serialises, msgpacks and zstd-compresses each window for each connection, though every
-# viewer of a watch that keeps up gets the same window of the same broadcast messages: at
-# 100 viewers that was most of a watch's cost. This producer is viser's, but the bytes of a
-# broadcast window are kept (for the last few windows, by the messages' identity) and sent
-# again to the next connection whose window holds the same messages. Its timestamp is then
-# that of its first encoding: viser's client paces playback by the differences between
-# windows' timestamps (still a frame's apart), and one sent late reads as late, as it is.
-SHARED_WINDOWS = 8
-_viser_producer = _infra._message_producer
+# A window's messages are encoded by msgspec in one call, not walked in Python first. viser's
+# producer builds each message's serialisable dict (walking its type hints, and every value
+# of a dict) and then msgpacks the dicts; the walk was most of the event loop's work per
+# window. Here a message whose fields already hold what the walk would make of them (str,
+# bool, float, tuples of floats, and dicts of plain values, arrays and containers of those:
+# a frame's poses, visibilities, texts, plots and arrows) goes to msgspec as a dict of its
+# fields, and msgspec calls ``_Window.hook`` for what it cannot encode itself: an array
+# becomes the placeholder of its appended buffer, a numpy scalar its Python value, and any
+# other message is walked by viser when the encoder reaches it, so the buffers keep viser's
+# order and the bytes are viser's (``tests/test_lab_wire.py``).
+_SCALARS = (str, bool, float)  # a field of one of these types goes as it is, if it holds one
+_SHALLOW = frozenset({str, bool, float, int, type(None), np.ndarray, tuple, list, dict})
 
 
-_PLAIN = (str, bool, float)  # the scalar types viser's serialisation leaves as they are
-_AS_IS = (str, bool, float, int, type(None))  # ... where the type hint is Any
-_NOT = object()  # a value left to viser's own walk
+class _Walked:
+    """A message left to viser's walk, done when the encoder reaches it."""
+
+    __slots__ = ("message",)
+
+    def __init__(self, message: M.Message) -> None:
+        self.message = message
 
 
-def _any(v: Any, buffers: list[memoryview]) -> Any:
-    """A ``Dict[str, Any]`` field's value as viser serialises it, or ``_NOT``: a plain
-    scalar (str, bool, float, int, None) as it is, a C-contiguous array as a placeholder for
-    its appended buffer (a plot's series, an arrow's points), tuples, lists and str-keyed
-    dicts of those as they are (a plot's ``axes`` and ``scales``). Anything else (numpy
-    scalars, strided arrays, other keys) goes to viser's walk, which converts it."""
-    t = type(v)
-    if t in _AS_IS:
-        return v
-    if t is np.ndarray and v.flags.c_contiguous:
-        buffers.append(v.data)
-        return {"__binary_index": len(buffers) - 1, "dtype": v.dtype.str}
-    if t is tuple or t is list:
-        out = [_any(x, buffers) for x in v]
-        return _NOT if any(x is _NOT for x in out) else (tuple(out) if t is tuple else out)
-    if t is dict:
-        return _plain_dict(v, buffers)
-    return _NOT
-
-
-def _plain_dict(v: Any, buffers: list[memoryview]) -> Any:
-    """A ``Dict[str, Any]`` field's value, each of its values by ``_any``; or ``_NOT`` (the
-    caller then drops the buffers appended meanwhile)."""
-    if type(v) is not dict:
-        return _NOT
-    out = {}
-    for k, x in v.items():
-        y = _any(x, buffers)
-        if y is _NOT or type(k) is not str:
-            return _NOT
-        out[k] = y
-    return out
-
-
-def _scalar(t: type) -> Callable[[Any, list[memoryview]], Any]:
-    return lambda v, buffers: v if type(v) is t else _NOT
-
-
-def _float_tuple(v: Any, buffers: list[memoryview]) -> Any:
-    return v if type(v) is tuple and all(type(x) is float for x in v) else _NOT
-
-
-def _direct(hint: object) -> Callable[[Any, list[memoryview]], Any] | None:
-    """The direct serialisation of a field of type ``hint``: the value as viser would make it
-    or ``_NOT``; None for a type viser's walk may convert (ints, typed arrays, nested messages)."""
-    if hint in _PLAIN:
-        return _scalar(hint)  # type: ignore[arg-type]
+def _check(hint: object) -> Callable[[Any], bool] | None:
+    """Whether a field of type ``hint`` holds what viser's walk would leave as it is; None
+    for a type the walk may convert (ints, typed arrays, nested messages)."""
+    if hint in _SCALARS:
+        return lambda v: type(v) is hint
     args = get_args(hint)
     if get_origin(hint) is tuple and args and all(a is float or a is ... for a in args):
-        return _float_tuple
+        return lambda v: type(v) is tuple and {float}.issuperset(map(type, v))
     if get_origin(hint) is dict and args == (str, Any):
-        return _plain_dict
+        # The values one level down (nested ones are msgspec's and the hook's: a dataclass
+        # nested in a container would go by its fields, not viser's vars(); none is sent).
+        return lambda v: type(v) is dict and _SHALLOW.issuperset(map(type, v.values()))
     return None
 
 
-_plain_fields: dict[type, tuple[tuple[str, Callable[[Any, list[memoryview]], Any]], ...] | None] = {}
+_fields: dict[type, tuple[tuple[str, Callable[[Any], bool]], ...] | None] = {}
 
 
-def _serializable(message: M.Message, binary_buffers: list[memoryview]) -> dict[str, Any]:
-    """``message.as_serializable_dict``, built directly when every field already holds what
-    viser would make of it (str, bool, float, tuples of floats, dicts of those and of
-    contiguous arrays): a frame's poses, visibilities, texts, markdown, arrows and plots,
-    nearly all of its messages. viser's own walks the type hints of every field of every
-    message, and every value in a dict."""
+def _wire_form(message: M.Message) -> dict[str, Any] | _Walked:
+    """What msgspec encodes for ``message``: its wire fields and type, or a ``_Walked``."""
     cls = type(message)
-    if cls not in _plain_fields:
+    if cls not in _fields:
         hints = get_type_hints_cached(cls)
-        converters = tuple((n, _direct(hints[n])) for n in wire_field_names(cls))
-        _plain_fields[cls] = None if any(c is None for _, c in converters) else converters  # type: ignore[assignment]
-    fields = _plain_fields[cls]
-    if fields is not None:
-        mark = len(binary_buffers)
-        out = {}
-        for n, convert in fields:
-            v = convert(getattr(message, n), binary_buffers)
-            if v is _NOT:
-                del binary_buffers[mark:]
-                break
-            out[n] = v
-        else:
-            out["type"] = cls.__name__
-            return out
-    return message.as_serializable_dict(binary_buffers)
+        checks = tuple((n, _check(hints[n])) for n in wire_field_names(cls))
+        _fields[cls] = None if any(c is None for _, c in checks) else checks  # type: ignore[assignment]
+    fields = _fields[cls]
+    if fields is None:
+        return _Walked(message)
+    out = {}
+    for n, ok in fields:
+        v = getattr(message, n)
+        if not ok(v):
+            return _Walked(message)
+        out[n] = v
+    out["type"] = cls.__name__
+    return out
 
 
-def _encode(outgoing: Sequence[M.Message], zstd: zstandard.ZstdCompressor) -> bytes:
+class _Window:
+    """One thread's msgspec encoder and the binary buffers of the window it encodes."""
+
+    def __init__(self) -> None:
+        self.buffers: list[memoryview] = []
+        self.encoder = msgspec.msgpack.Encoder(enc_hook=self.hook)
+
+    def hook(self, v: Any) -> Any:
+        t = type(v)
+        if t is np.ndarray:  # as viser's walk: a copy only when not contiguous
+            self.buffers.append(v.data if v.flags.c_contiguous else v.copy().data)
+            return {"__binary_index": len(self.buffers) - 1, "dtype": v.dtype.str}
+        if t is _Walked:
+            return v.message.as_serializable_dict(self.buffers)
+        if isinstance(v, np.generic):  # as viser's walk: float(), int(), bool() or .item()
+            return v.item()
+        raise TypeError(f"cannot serialise a {t.__name__}")
+
+    def messages(self, outgoing: Sequence[InfraMessage]) -> tuple[msgspec.Raw, list[memoryview]]:
+        """The messages of ``outgoing`` as msgpack, and their binary buffers."""
+        self.buffers = buffers = []
+        try:
+            return msgspec.Raw(self.encoder.encode([_wire_form(m) for m in _unbatched(outgoing)])), buffers
+        finally:
+            self.buffers = []
+
+
+_windows = threading.local()
+
+
+def _window() -> _Window:
+    w = getattr(_windows, "window", None)
+    if w is None:
+        w = _windows.window = _Window()
+    return w
+
+
+def _encode(outgoing: Sequence[InfraMessage], zstd: zstandard.ZstdCompressor) -> bytes:
     """A window on the wire, as viser's producer lays it out (see its docstring)."""
-    binary_buffers: list[memoryview] = []
-    serialized = tuple(_serializable(message, binary_buffers) for message in _unbatched(outgoing))
+    messages, binary_buffers = _window().messages(outgoing)
     inner = msgspec.msgpack.encode(
         {
-            "messages": serialized,
+            "messages": messages,
             "timestampSec": time.perf_counter(),
             "binaryBufferLengths": tuple(b.nbytes for b in binary_buffers),
         }
@@ -378,6 +373,18 @@ def window_messages(frame: bytes) -> list[dict]:
     size, packed = (int.from_bytes(frame[i : i + 8], "little") for i in (0, 8))
     inner = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + packed], max_output_size=size)
     return msgspec.msgpack.decode(inner)["messages"]  # type: ignore[no-any-return]
+
+
+# One encoding per window, whatever the number of viewers. viser's ``_message_producer``
+# serialises, msgpacks and zstd-compresses each window for each connection, though every
+# viewer of a watch that keeps up gets the same window of the same broadcast messages: at
+# 100 viewers that was most of a watch's cost. This producer is viser's, but the bytes of a
+# broadcast window are kept (for the last few windows, by the messages' identity) and sent
+# again to the next connection whose window holds the same messages. Its timestamp is then
+# that of its first encoding: viser's client paces playback by the differences between
+# windows' timestamps (still a frame's apart), and one sent late reads as late, as it is.
+SHARED_WINDOWS = 8
+_viser_producer = _infra._message_producer
 
 
 def window_bytes(
@@ -456,13 +463,20 @@ async def _window_loop(
 _compressors = threading.local()
 
 
+# zstd's level -1, not viser's 1: below 1 zstd leaves the literals as they are instead of
+# Huffman-coding them, and building the Huffman tables was most of the compression's work
+# for a frame's few hundred bytes (a plot round's text compresses a little less; README,
+# "Lab capacity"). viser's client decompresses any level.
+ZSTD_LEVEL = -1
+
+
 def _compressor() -> zstandard.ZstdCompressor:
-    """viser's zstd compressor (level 1), one per thread, not one per connection: every
-    producer of an event loop runs on its thread, one at a time, and one compressor's state
-    stays in the core's caches where a hundred connections' states would evict each other."""
+    """The zstd compressor, one per thread, not one per connection: every producer of an
+    event loop runs on its thread, one at a time, and one compressor's state stays in the
+    core's caches where a hundred connections' states would evict each other."""
     z = getattr(_compressors, "zstd", None)
     if z is None:
-        z = _compressors.zstd = zstandard.ZstdCompressor(level=1)
+        z = _compressors.zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
     return z
 
 

@@ -191,14 +191,12 @@ def test_the_background_compile_ends_with_the_server(tmp_path):
     outlive the server, even one killed outright: here a process that starts a child as
     ``serve`` does, from a thread, and then dies without any clean-up."""
     pid_file = tmp_path / "child.pid"
-    child = f"open({str(pid_file)!r}, 'w').write(str(os.getpid())); import time; time.sleep(60)"
+    child = f"import os, time; open('{pid_file}.new', 'w').write(str(os.getpid())); os.rename('{pid_file}.new', '{pid_file}'); time.sleep(60)"
     server = (
-        "import os, subprocess, sys, threading, time\n"
-        "from footlab.server.cli import DIE_WITH_PARENT\n"
-        f"code = DIE_WITH_PARENT.format(parent=os.getpid()) + {child!r}\n"
-        "threading.Thread(target=subprocess.run, args=([sys.executable, '-c', code],), daemon=True).start()\n"
+        "import os, subprocess, threading, time\n"
+        "from footlab.server.cli import child_command\n"
+        f"threading.Thread(target=subprocess.run, args=(child_command({child!r}),), daemon=True).start()\n"
         f"while not os.path.exists({str(pid_file)!r}): time.sleep(0.05)\n"
-        "time.sleep(0.2)\n"
         "os._exit(0)\n"
     )
     subprocess.run([sys.executable, "-c", server], timeout=60, check=True)

@@ -4,6 +4,8 @@ viewer told, and nothing one session raises stops the thread the others run on."
 
 from __future__ import annotations
 
+import threading
+
 from lab_client import wait_for
 
 from footlab.server.scheduler import MAX_ERRORS, STOPPED, SessionRegistry
@@ -98,4 +100,35 @@ def test_every_session_is_sent_inside_one_wakeup_of_the_event_loop():
         assert wait_for(lambda: all(len(v) > 5 for v in inside.values()))
         assert all(all(v) for v in inside.values()), {k: v.count(False) for k, v in inside.items()}
     finally:
+        reg.close_all()
+
+
+def test_remove_waits_for_the_scheduler_to_leave_that_session_and_it_is_not_entered_again():
+    """A closing tab's session is torn down once ``remove`` returns: the scheduler must not
+    be inside it then, nor enter it afterwards."""
+    reg = SessionRegistry(cap=2)
+    inside, release = threading.Event(), threading.Event()
+    calls: list[float] = []
+
+    def slow(s, plots):
+        calls.append(s.sim.t)
+        if len(calls) == 5:
+            inside.set()
+            release.wait(5)
+
+    try:
+        reg.open("slow", render=slow)
+        ticker = next(t for t in reg._scheduler._tickers if t.session.sid == "slow")
+        assert inside.wait(10)
+        done = threading.Event()
+        threading.Thread(target=lambda: (reg._scheduler.remove(ticker, timeout=5), done.set())).start()
+        assert not done.wait(0.3), "remove returned while the scheduler was inside the session"
+        release.set()
+        assert done.wait(5)
+        n, ticks = len(calls), []
+        reg.open("other", render=lambda s, plots: ticks.append(1))
+        assert wait_for(lambda: len(ticks) > 10), "the scheduler runs on"
+        assert len(calls) == n, "the removed session was entered again"
+    finally:
+        release.set()
         reg.close_all()

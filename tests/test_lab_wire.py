@@ -268,27 +268,36 @@ def test_a_frame_s_messages_are_serialised_as_viser_serialises_them(monkeypatch)
         M.GuiUpdateMessage("a1b2", {"axes": [{"size": np.int64(3)}]}),  # a numpy scalar, nested
         M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0),), "ticks": {1: "one"}}),  # an int key
         M.GuiUpdateMessage("a1b2", {"splits": [1.0, np.float32(2.0)]}),
+        M.GuiUpdateMessage("a1b2", {"flag": np.bool_(False), "name": np.str_("x")}),
     ]
 
-    def serialised(messages, fast: bool):
+    def viser_window(messages):
         buffers: list = []  # one window: the buffers' indices run on across its messages
-        out = [wire._serializable(m, buffers) if fast else m.as_serializable_dict(buffers) for m in messages]
-        return out, [bytes(b) for b in buffers]
+        packed = msgspec.msgpack.encode(tuple(m.as_serializable_dict(buffers) for m in messages))
+        return packed, [bytes(b) for b in buffers]
 
-    for window in [[m] for m in plain + odd] + [plain + odd, odd + plain]:
-        (fast, fast_buffers), (theirs, their_buffers) = serialised(window, True), serialised(window, False)
-        assert fast == theirs and [list(d) for d in fast] == [list(d) for d in theirs], (window, fast, theirs)
-        assert fast_buffers == their_buffers
-        assert msgspec.msgpack.encode(fast) == msgspec.msgpack.encode(theirs)
+    def our_window(messages):
+        packed, buffers = wire._window().messages(messages)
+        return bytes(packed), [bytes(b) for b in buffers]
 
-    def walked(self, buffers=None):
-        raise AssertionError(f"viser's walk for {self}")
+    for window in [[m] for m in plain + odd] + [
+        plain + odd,
+        odd + plain,
+        plain[::2] + odd[::3] + plain[1::2],
+    ]:
+        (ours, our_buffers), (theirs, their_buffers) = our_window(window), viser_window(window)
+        assert ours == theirs, (window, msgspec.msgpack.decode(ours), msgspec.msgpack.decode(theirs))
+        assert our_buffers == their_buffers
 
-    monkeypatch.setattr(M.Message, "as_serializable_dict", walked)
-    serialised(plain, True)  # each is built directly: viser's walk is never called
-    for m in odd:
-        with pytest.raises(AssertionError, match="viser's walk"):
-            wire._serializable(m, [])
+    walks = []
+    walk = M.Message.as_serializable_dict
+    monkeypatch.setattr(
+        M.Message, "as_serializable_dict", lambda self, b=None: (walks.append(self), walk(self, b))[1]
+    )
+    our_window(plain)
+    assert walks == [], "every plain message is encoded without viser's walk"
+    our_window(odd)  # a field to convert is viser's walk; a dict's odd values are the hook's
+    assert [id(m) for m in walks] == [id(odd[i]) for i in (0, 1, 2, 3, 9)]
 
 
 def test_one_wakeup_wakes_each_event_loop_once_for_a_whole_send_phase():
@@ -616,3 +625,43 @@ def test_a_frame_is_one_entry_of_its_client_s_buffer_and_reads_as_if_pushed_one_
     mine._record_handles.clear()
     assert [m["name"] for m in window(mine.buffer)] == ["/c", "/d"] and [m.name for m in recorded] == ["/d"]
     loop.close()
+
+
+def test_every_window_a_live_session_sends_is_encoded_as_viser_encodes_it(monkeypatch):
+    """A real session (its whole GUI built, a case change, pushes, a fall and a reset): each
+    window's messages as ``_encode`` packs them are, byte for byte, viser's own walk."""
+    import threading
+    import time
+
+    from lab_client import LabClient
+
+    from footlab.server.lab import Lab
+
+    compared, differ, lock = [], [], threading.Lock()
+    encode = wire._encode
+
+    def checked(outgoing, zstd):
+        messages = list(wire._unbatched(outgoing))
+        ours, our_buffers = wire._window().messages(messages)
+        buffers: list = []
+        theirs = msgspec.msgpack.encode(tuple(m.as_serializable_dict(buffers) for m in messages))
+        with lock:
+            compared.append(len(our_buffers))
+            if bytes(ours) != theirs or [bytes(b) for b in our_buffers] != [bytes(b) for b in buffers]:
+                differ.append([type(m).__name__ for m in messages])
+        return encode(outgoing, zstd)
+
+    monkeypatch.setattr(wire, "_encode", checked)
+    lab = Lab(max_sessions=1, port=free_port())
+    try:
+        tab = LabClient(lab.port, lab.registry.reserve())
+        tab.set("Controller case", "independent")  # rocks and falls: arrows, bars, notifications
+        for label in ("Push forward", "Push backward", "Reset"):
+            time.sleep(0.7)
+            tab.set(label, True)
+        time.sleep(2.0)
+        tab.close()
+    finally:
+        lab.stop()
+    assert len(compared) > 60 and sum(n > 0 for n in compared) > 10, "frames and plot rounds were sent"
+    assert differ == [], differ[:3]
