@@ -186,10 +186,11 @@ def test_serve_answers_healthz():
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
-def test_the_background_compile_ends_with_the_server(tmp_path):
-    """The first start's background compile (a child process, minutes of a core) does not
-    outlive the server, even one killed outright: here a process that starts a child as
-    ``serve`` does, from a thread, and then dies without any clean-up."""
+def test_the_background_compile_runs_at_low_priority_and_ends_with_the_server(tmp_path):
+    """The first start's background compile (a child process, minutes of a core) runs at
+    the lowest priority and does not outlive the server, even one killed outright: here a
+    process that starts a child as ``serve`` does, from a thread, and then dies without any
+    clean-up."""
     pid_file = tmp_path / "child.pid"
     child = f"import os, time; open('{pid_file}.new', 'w').write(str(os.getpid())); os.rename('{pid_file}.new', '{pid_file}'); time.sleep(60)"
     server = (
@@ -197,9 +198,12 @@ def test_the_background_compile_ends_with_the_server(tmp_path):
         "from footlab.server.cli import child_command\n"
         f"threading.Thread(target=subprocess.run, args=(child_command({child!r}),), daemon=True).start()\n"
         f"while not os.path.exists({str(pid_file)!r}): time.sleep(0.05)\n"
+        f"pid = open({str(pid_file)!r}).read()\n"
+        "print(open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()[16], flush=True)\n"  # its nice
         "os._exit(0)\n"
     )
-    subprocess.run([sys.executable, "-c", server], timeout=60, check=True)
+    r = subprocess.run([sys.executable, "-c", server], timeout=60, check=True, capture_output=True, text=True)
+    assert r.stdout.split() == ["19"], "the background compile runs at the lowest priority"
     pid = int(pid_file.read_text())
     deadline = time.monotonic() + 10
     while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
