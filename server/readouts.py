@@ -86,6 +86,7 @@ class Readouts:
         self.zoom = 1.0
         self.show_plots = True
         self._texts: dict[str, object] = {}  # last value sent per (handle, property) key
+        self._events: tuple[int, dict, str] | None = None  # (count, last event, text) formatted
         self._axes: dict[str, plots.Axis] = {}
         self._samples = -1
         self._design: DesignView | None = None
@@ -204,10 +205,20 @@ class Readouts:
         )
 
     def events_text(self, session: LabSession) -> str:
-        ev = list(session.events)[-6:]
-        if not ev:
+        """The last six events, newest first; formatted again only when an event was added or
+        replaced (a new dict each time: the cache holds the last one, so its id is not reused)."""
+        events = session.events
+        try:
+            key = (len(events), events[-1])
+        except IndexError:
             return ""
-        return "**Events** (sim time): " + "; ".join(f"{e['t']:.2f} s {event_text(e)}" for e in reversed(ev))
+        cached = self._events
+        if cached is not None and cached[0] == key[0] and cached[1] is key[1]:
+            return cached[2]
+        ev = list(events)[-6:]
+        text = "**Events** (sim time): " + "; ".join(f"{e['t']:.2f} s {event_text(e)}" for e in reversed(ev))
+        self._events = (*key, text)
+        return text
 
     def design_texts(self, session: LabSession) -> tuple[DesignView, dict[str, str]]:
         """Everything shown of the session's design, computed once per design (GUI callbacks

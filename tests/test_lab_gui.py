@@ -257,6 +257,44 @@ def test_the_readouts_build_and_draw_on_a_servers_gui_with_no_client():
         server.stop()
 
 
+def test_the_event_log_shows_the_last_six_events_newest_first_through_every_change():
+    """The log is formatted again only when an event comes or replaces the last (a slider
+    drag coalesces into one): each time it reads as the session's last six events."""
+    import viser
+
+    from footlab.server.readouts import Readouts, event_text
+
+    def expected(s: LabSession) -> str:
+        ev = list(s.events)[-6:]
+        return (
+            ""
+            if not ev
+            else "**Events** (sim time): "
+            + "; ".join(f"{e['t']:.2f} s {event_text(e)}" for e in reversed(ev))
+        )
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        s = LabSession("log")
+        ro = Readouts(server.gui, s)
+        assert ro.events_text(s) == ""
+        seen, replaced, last = set(), 0, (0, "")
+        for i in range(12):
+            if i % 3 == 2:
+                s.set_time_scale(0.5 if i % 2 else 1.0)  # a new event, or one replacing the last
+            else:
+                s.set_weights([1.0 + i, 1.0, 1.0, 1.0], [1.0, 1.0])
+            s.advance(50 if i % 4 else 400)  # 0.05 s: a drag goes on; 0.4 s: a new one
+            text = ro.events_text(s)
+            assert text == expected(s) and ro.events_text(s) == text
+            replaced += len(s.events) == last[0] and text != last[1]
+            seen.add(text)
+            last = (len(s.events), text)
+        assert len(seen) > 6 and replaced, "the log followed new events and replaced ones"
+    finally:
+        server.stop()
+
+
 def test_each_plot_gets_its_series_thinned_and_scaled_and_its_range_from_every_sample():
     """What the plots are sent (as the wire casts it), against the session's own window
     through ``decimate`` and ``extent``."""
