@@ -68,7 +68,7 @@ class LabView:
         nothing and does not wake viser's event loop."""
         if self.closed:
             return
-        clock, cost = time.thread_time, self.costs.seconds
+        clock, cost = time.perf_counter, self.costs.wall  # the scheduler shares its CPU by these
         t0 = clock()
         f = session.frame()
         t1 = clock()
@@ -89,7 +89,6 @@ class LabView:
         pending, self._pending = self._pending, []
         if self.closed or not pending or wire.gone(self.client):
             return
-        t0 = time.thread_time()
         with self.client.atomic(), wire.batched(self.client):
             for ops, _ in pending:
                 wire.apply(ops)
@@ -106,7 +105,6 @@ class LabView:
         if watch is not None and f is not None:  # once for every viewer of this session
             watch.render(f, self._plots)
         self._plots = False
-        self.costs.seconds["send"] += time.thread_time() - t0
         self.renders += 1
 
 

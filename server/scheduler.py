@@ -36,15 +36,30 @@ class CapacityError(FootlabError):
 
 class Costs:
     """CPU seconds the scheduler thread spent per stage of its sessions' ticks (what
-    ``benchmarks/sessions.py`` prints as the breakdown). Written by that thread only."""
+    ``benchmarks/sessions.py`` prints as the breakdown). Written by that thread only.
+
+    The thread's CPU clock is read once per phase of a tick, not per session and stage: a
+    read is a system call, and eight a session and tick were a few per cent of a session's
+    CPU. The step phase is the physics, the send phase the sending; the draw phase's CPU
+    is shared among ``DRAWN`` by their wall times within it (``perf_counter``, no system call)."""
 
     STAGES = ("physics", "frame", "draw", "plots", "send")
+    DRAWN = ("frame", "draw", "plots")
 
     def __init__(self) -> None:
         self.seconds = dict.fromkeys(self.STAGES, 0.0)
+        self.wall = dict.fromkeys(self.DRAWN, 0.0)  # this draw phase's wall seconds so far
 
     def add(self, stage: str, dt: float) -> None:
         self.seconds[stage] += dt
+
+    def share(self, cpu: float) -> None:
+        """A draw phase's ``cpu`` seconds, shared among ``DRAWN`` by their wall times."""
+        total = sum(self.wall.values())
+        for k, w in self.wall.items():
+            if total > 0:
+                self.seconds[k] += cpu * w / total
+            self.wall[k] = 0.0
 
 
 class Ticker:
@@ -54,12 +69,10 @@ class Ticker:
         self,
         session: LabSession,
         render: Callable[[LabSession, bool], None] | None,
-        costs: Costs | None = None,
         on_stop: Callable[[LabSession, str], None] | None = None,
         flush: Callable[[], None] | None = None,
     ) -> None:
         self.session, self.render, self.on_stop, self.flush = session, render, on_stop, flush
-        self.costs = costs or Costs()
         self.active = True
         self.owed = 0.0  # sim seconds due but not yet stepped
         self.last: float | None = None
@@ -68,12 +81,6 @@ class Ticker:
         self._stats: deque[tuple[float, float, float]] = deque()  # (wall, sim time, scale wanted)
         self._frames: deque[float] = deque()
 
-    def tick(self, now: float, plot_every: int) -> None:
-        """One whole tick of this session alone: ``step``, ``draw``, ``send``."""
-        self.step(now)
-        self.draw(now, plot_every)
-        self.send()
-
     def step(self, now: float) -> None:
         """Advance the physics to real time (times the time scale asked for)."""
         s = self.session
@@ -81,10 +88,8 @@ class Ticker:
         self.last = now
         try:
             if not s.paused:
-                t0 = time.thread_time()
                 self.owed = min(self.owed + dt * s.time_scale, MAX_TICK_SIM)
                 self.owed -= s.advance(int(self.owed / s.sim.ts)) * s.sim.ts
-                self.costs.add("physics", time.thread_time() - t0)
             else:
                 self.owed = 0.0
         except Exception:  # the physics is in a state it cannot step from: start it again
@@ -161,8 +166,11 @@ class Scheduler(threading.Thread):
     real time on 1.3 cores with a thread each, 0.99 on 0.57 cores stepped by one thread).
     """
 
-    def __init__(self, name: str, scene_hz: float = 32.0, plot_hz: float = 10.0) -> None:
+    def __init__(
+        self, name: str, scene_hz: float = 32.0, plot_hz: float = 10.0, costs: Costs | None = None
+    ) -> None:
         super().__init__(name=name, daemon=True)
+        self.costs = costs or Costs()
         self.period = 1.0 / scene_hz
         self.plot_every = max(1, int(round(scene_hz / plot_hz)))
         self.stop_event = threading.Event()
@@ -211,8 +219,14 @@ class Scheduler(threading.Thread):
             # them while this thread sleeps until the next beat.
             marks = [time.perf_counter()]
             for phase in PHASES:
+                cpu = time.thread_time()
                 with wire.one_wakeup() if phase == "send" else contextlib.nullcontext():
                     self._each(tickers, phase)
+                cpu = time.thread_time() - cpu
+                if phase == "draw":
+                    self.costs.share(cpu)
+                else:
+                    self.costs.add("physics" if phase == "step" else "send", cpu)
                 marks.append(time.perf_counter())
             for i, name in enumerate(PHASES):  # wall ms per tick, smoothed
                 self.phase_ms[name] = 0.9 * self.phase_ms[name] + 0.1 * (marks[i + 1] - marks[i]) * 1e3
@@ -357,10 +371,10 @@ class SessionRegistry:
             session, ticker = self._sessions[sid]
             if ticker is not None:
                 raise FootlabError(f"session {sid!r} runs already")
-            ticker = Ticker(session, render, self.costs, lambda s, why: self._stopped(s, why, on_stop), flush)
+            ticker = Ticker(session, render, lambda s, why: self._stopped(s, why, on_stop), flush)
             self._sessions[sid] = (session, ticker)
             if self._scheduler is None:
-                self._scheduler = Scheduler("lab-scheduler", self.scene_hz, self.plot_hz)
+                self._scheduler = Scheduler("lab-scheduler", self.scene_hz, self.plot_hz, self.costs)
                 self._scheduler.start()
             self._scheduler.add(ticker)
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 
 from lab_client import wait_for
+from live_server import free_port
 
 from footlab.server.scheduler import MAX_ERRORS, STOPPED, SessionRegistry
 from footlab.server.session import LabSession
@@ -132,3 +133,41 @@ def test_remove_waits_for_the_scheduler_to_leave_that_session_and_it_is_not_ente
     finally:
         release.set()
         reg.close_all()
+
+
+def test_a_draw_phase_s_cpu_is_shared_by_the_stages_wall_times():
+    from footlab.server.scheduler import Costs
+
+    c = Costs()
+    c.wall.update(frame=1.0, draw=3.0, plots=0.0)
+    c.share(0.008)
+    assert c.seconds == {"physics": 0.0, "frame": 0.002, "draw": 0.006, "plots": 0.0, "send": 0.0}
+    assert c.wall == dict.fromkeys(Costs.DRAWN, 0.0), "the next phase starts from nothing"
+    c.share(0.001)  # nothing drawn: nothing to share
+    assert c.seconds["frame"] == 0.002
+
+
+def test_a_live_session_s_stage_costs_are_the_scheduler_thread_s_cpu():
+    """Every stage of a session with a viewer is counted, and no more than the scheduler
+    thread spent (each phase's CPU is read once, the draw phase's shared among its stages)."""
+    import time
+
+    from lab_client import LabClient
+
+    from footlab.server.lab import Lab
+    from footlab.server.labworker import thread_cpu
+
+    lab = Lab(max_sessions=1, port=free_port())
+    try:
+        tab = LabClient(lab.port, lab.registry.reserve())
+        tab.set("Controller case", "independent")
+        assert wait_for(lambda: lab.registry._scheduler is not None)
+        time.sleep(2.0)
+        costs, scheduler = lab.registry.costs.seconds, lab.registry._scheduler
+        spent, counted = thread_cpu(scheduler), sum(costs.values())
+        assert all(v > 0 for v in costs.values()), costs
+        assert counted <= spent + 0.02, (costs, spent)  # /proc counts in 10 ms ticks
+        assert costs["physics"] > costs["frame"], costs
+        tab.close()
+    finally:
+        lab.stop()
