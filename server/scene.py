@@ -120,6 +120,7 @@ class Scene:
         for b in range(1, m.nbody):
             name = m.body(b).name
             self.frames[name] = sc.add_frame(f"/biped/{name}", show_axes=False)
+        self._keys = {n: (f"{n}.v", f"{n}.p", f"{n}.q") for n in self.frames}  # ``_sent``'s, made once
         self.foot_geoms: dict[str, object] = {}
         self.foot_rgb: dict[str, tuple[int, int, int]] = {}
         G = mujoco.mjtGeom
@@ -266,14 +267,15 @@ class Scene:
         """Collect, through ``put``, the operations that bring the scene to frame ``f``."""
         for name, node in self.frames.items():
             pos, quat = f.poses[name]
+            v, p, q = self._keys[name]
             if name.endswith("_support"):  # parked below the floor unless a scenario raised it
                 up = bool(pos[2] > -0.5)
-                self._set_visible(node, f"{name}.v", up, put)
+                self._set_visible(node, v, up, put)
                 if not up:
                     continue
-            if self._changed(f"{name}.p", pos.tolist(), POSE_TOL[0]):
+            if self._changed(p, pos.tolist(), POSE_TOL[0]):
                 put((node, "position", pos))
-            if self._changed(f"{name}.q", quat.tolist(), POSE_TOL[1]):
+            if self._changed(q, quat.tolist(), POSE_TOL[1]):
                 put((node, "wxyz", quat))
         if f.support != self._support:  # a support change: the soles' outlines follow
             self._support = dict(f.support)
