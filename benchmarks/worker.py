@@ -53,10 +53,11 @@ def main() -> int:
     args = ap.parse_args()
 
     from footlab.server.lab import Lab
-    from footlab.server.labworker import settle, thread_cpu, warm_up
+    from footlab.server.labworker import fast_event_loop, settle, thread_cpu, warm_up
 
     n = args.tabs
     warm_up()  # as a worker starts (server/labworker.py)
+    fast_event_loop()
     lab = Lab(max_sessions=n)
     settle()
     urls = [f"ws://127.0.0.1:{lab.port}/s/{lab.registry.reserve()}/x" for _ in range(n)]

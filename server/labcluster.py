@@ -204,6 +204,7 @@ class LabCluster:
                     "load": st["load"],
                     "viewers": st["viewers"],
                     "max_viewers": st["max_viewers"],
+                    "event_loop": st.get("event_loop"),  # "uvloop" or "asyncio": viser's loop there
                     "cpu": st.get("cpu"),
                     "tick_ms": st.get("tick_ms"),
                 }

@@ -22,6 +22,7 @@ sessions. ``LabWorkers`` starts the worker processes, restarts one that dies or 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import ctypes
 import gc
 import json
@@ -126,6 +127,9 @@ class LabNode:
             "load": self._load.value(),
             "viewers": self.lab.watches.count(),
             "max_viewers": self.config.max_viewers,
+            "event_loop": type(self.lab.server._websock_server._background_event_loop).__module__.split(".")[
+                0
+            ],
             # CPU s so far: the scheduler's stages, viser's event-loop thread (serialising and
             # sending frames), the whole process (benchmarks/sessions.py takes differences)
             "cpu": {
@@ -267,6 +271,17 @@ def die_with_parent(parent: int = 0) -> None:
         sys.exit(0)
 
 
+def fast_event_loop() -> None:
+    """Event loops made after this are uvloop's (where it is installed): viser's server makes
+    its own, on its thread, and the worker's frames cross it several thousand times a second
+    (README, "Lab capacity")."""
+    try:
+        import uvloop
+    except ImportError:
+        return
+    asyncio.set_event_loop_policy(uvloop.EventLoopPolicy())
+
+
 def warm_up() -> None:
     """Load what a first session would wait for: the designer's kernels (from numba's disk
     cache: the supervisor built them) and the biped's compiled standing steps."""
@@ -298,6 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s: footlab lab worker: %(message)s")
     config = WorkerConfig(**json.loads(args.config))
     warm_up()
+    fast_event_loop()
     node = LabNode(config)
     settle()
     stop = threading.Event()

@@ -191,6 +191,10 @@ def uvicorn_options(settings: ServeSettings) -> dict:
     return dict(
         host=settings.host,
         port=settings.port,
+        # asyncio's loop, not uvloop (the lab workers' loop): out of descriptors, libuv accepts
+        # and drops each new connection, where asyncio leaves it queued until one is free and
+        # it is then answered (503 while full; tests/test_serve_hardening.py).
+        loop="asyncio",
         http=RequestTimeoutProtocol,
         ws=LabWebSocketProtocol,  # lends the browser's socket to the lab's relay (server.relay)
         # WebSocket pings every 2 s, 3 s to answer: a lab tab whose network vanished (no close

@@ -5,6 +5,7 @@ told and get a fresh session when their page reconnects."""
 from __future__ import annotations
 
 import asyncio
+import importlib.util
 import os
 import selectors
 import signal
@@ -66,6 +67,8 @@ def test_two_workers_a_killed_one_restarts_and_the_other_is_untouched():
     with live_server(app, timeout=90) as base:
         info = sessions(base)
         assert info["cap"] == 8 and [w["cap"] for w in info["workers"]] == [4, 4], info
+        uvloop = importlib.util.find_spec("uvloop") is not None
+        assert [w["event_loop"] for w in info["workers"]] == ["uvloop" if uvloop else "asyncio"] * 2, info
 
         async def scenario():
             tabs = [await viser_client(base) for _ in range(4)]
