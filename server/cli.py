@@ -333,9 +333,9 @@ def _design(args: argparse.Namespace) -> dict:
 def child_command(code: str) -> list[str]:
     """The command that runs Python ``code`` in the background: at the lowest priority, in a
     child process that ends with this one (on Linux; ``labworker.die_with_parent``). The
-    first start's compile takes a core for a minute or more, which the lab's workers and the
-    API need more (a class may start at once), and one left running after its server stopped
-    was seen holding that core."""
+    first start's compile holds a core for a while, which the lab's workers and the API need
+    more (a class may start at once), and one left running after its server stopped was seen
+    holding that core."""
     prefix = f"import os; os.nice(19); from footlab.server.labworker import die_with_parent; die_with_parent({os.getpid()}); "
     return [sys.executable, "-c", prefix + code]
 

@@ -127,9 +127,7 @@ class LabNode:
             "load": self._load.value(),
             "viewers": self.lab.watches.count(),
             "max_viewers": self.config.max_viewers,
-            "event_loop": type(self.lab.server._websock_server._background_event_loop).__module__.split(".")[
-                0
-            ],
+            "event_loop": _loop_kind(self.lab.server._websock_server._background_event_loop),
             # CPU s so far: the scheduler's stages, viser's event-loop thread (serialising and
             # sending frames), the whole process (benchmarks/sessions.py takes differences)
             "cpu": {
@@ -204,6 +202,11 @@ class LabNode:
         return Handler
 
 
+def _loop_kind(loop: object) -> str:
+    """ "uvloop" or "asyncio": whose event loop ``loop`` is."""
+    return type(loop).__module__.partition(".")[0]
+
+
 def thread_cpu(thread: threading.Thread | None) -> float:
     """CPU seconds of another thread of this process (Linux /proc; 0 if unknown)."""
     tid = getattr(thread, "native_id", None)
@@ -273,8 +276,8 @@ def die_with_parent(parent: int = 0) -> None:
 
 def fast_event_loop() -> None:
     """Event loops made after this are uvloop's (where it is installed): viser's server makes
-    its own, on its thread, and the worker's frames cross it several thousand times a second
-    (README, "Lab capacity")."""
+    its own, on its thread, and every frame of every session crosses it (README, "Lab
+    capacity")."""
     try:
         import uvloop
     except ImportError:

@@ -38,9 +38,8 @@ class Costs:
     """CPU seconds the scheduler thread spent per stage of its sessions' ticks (what
     ``benchmarks/sessions.py`` prints as the breakdown). Written by that thread only.
 
-    The thread's CPU clock is read once per phase of a tick, not per session and stage: a
-    read is a system call, and eight a session and tick were a few per cent of a session's
-    CPU. The step phase is the physics, the send phase the sending; the draw phase's CPU
+    The thread's CPU clock is read once per phase of a tick, not per session and stage (a
+    read is a system call, and there were eight a session and tick). The step phase is the physics, the send phase the sending; the draw phase's CPU
     is shared among ``DRAWN`` by their wall times within it (``perf_counter``, no system call)."""
 
     STAGES = ("physics", "frame", "draw", "plots", "send")

@@ -12,10 +12,10 @@ checks that every fast path queues exactly what viser's own setter queues, so an
 that changes them fails there, not in a browser.
 
 The rest is also about viser's costs: one wake-up of its event loop per send phase
-(``one_wakeup``), a frame's messages one entry of its client's buffer (``batched``), plain
-a window encoded by msgspec in one call (``_Window``), a window sent as soon as its messages are
-in (``windows``), and a broadcast window encoded once for all the viewers of a watch
-(``_shared_producer``).
+(``one_wakeup``), a frame's messages one entry of its client's buffer (``batched``), a
+window's messages encoded by msgspec in one call (``_Window``), a window sent as soon as its
+messages are in (``windows``), and a broadcast window encoded once for all the viewers of a
+watch (``_shared_producer``).
 """
 
 from __future__ import annotations
