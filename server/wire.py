@@ -309,12 +309,21 @@ def _wire_form(message: M.Message) -> dict[str, Any] | _Walked:
     return out
 
 
+# zstd's level -1, not viser's 1: below 1 zstd leaves the literals as they are instead of
+# Huffman-coding them, and building the Huffman tables was most of the compression's work
+# for a frame's few hundred bytes (a plot round's text compresses a little less; README,
+# "Lab capacity"). viser's client decompresses any level.
+ZSTD_LEVEL = -1
+
+
 class _Window:
-    """One thread's msgspec encoder and the binary buffers of the window it encodes."""
+    """One thread's msgspec encoder, the binary buffers of the window it encodes, and its zstd
+    compressor (``_compressor``)."""
 
     def __init__(self) -> None:
         self.buffers: list[memoryview] = []
         self.encoder = msgspec.msgpack.Encoder(enc_hook=self.hook)
+        self.zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
 
     def hook(self, v: Any) -> Any:
         t = type(v)
@@ -460,24 +469,11 @@ async def _window_loop(
         buffer.generator_cursors.pop(client_id, None)  # a departed client holds no GC floor
 
 
-_compressors = threading.local()
-
-
-# zstd's level -1, not viser's 1: below 1 zstd leaves the literals as they are instead of
-# Huffman-coding them, and building the Huffman tables was most of the compression's work
-# for a frame's few hundred bytes (a plot round's text compresses a little less; README,
-# "Lab capacity"). viser's client decompresses any level.
-ZSTD_LEVEL = -1
-
-
 def _compressor() -> zstandard.ZstdCompressor:
     """The zstd compressor, one per thread, not one per connection: every producer of an
     event loop runs on its thread, one at a time, and one compressor's state stays in the
     core's caches where a hundred connections' states would evict each other."""
-    z = getattr(_compressors, "zstd", None)
-    if z is None:
-        z = _compressors.zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
-    return z
+    return _window().zstd
 
 
 async def _shared_producer(
