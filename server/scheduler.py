@@ -39,8 +39,9 @@ class Costs:
     ``benchmarks/sessions.py`` prints as the breakdown). Written by that thread only.
 
     The thread's CPU clock is read once per phase of a tick, not per session and stage (a
-    read is a system call, and there were eight a session and tick). The step phase is the physics, the send phase the sending; the draw phase's CPU
-    is shared among ``DRAWN`` by their wall times within it (``perf_counter``, no system call)."""
+    read is a system call, and there were eight a session and tick). The step phase is the
+    physics, the send phase the sending; the draw phase's CPU is shared among ``DRAWN`` by
+    their wall times within it (``perf_counter``, no system call)."""
 
     STAGES = ("physics", "frame", "draw", "plots", "send")
     DRAWN = ("frame", "draw", "plots")
@@ -51,6 +52,13 @@ class Costs:
 
     def add(self, stage: str, dt: float) -> None:
         self.seconds[stage] += dt
+
+    def phase(self, phase: str, cpu: float) -> None:
+        """The ``cpu`` seconds of one phase of a tick (``PHASES``), to its stage or stages."""
+        if phase == "draw":
+            self.share(cpu)
+        else:
+            self.add("physics" if phase == "step" else "send", cpu)
 
     def share(self, cpu: float) -> None:
         """A draw phase's ``cpu`` seconds, shared among ``DRAWN`` by their wall times."""
@@ -221,11 +229,7 @@ class Scheduler(threading.Thread):
                 cpu = time.thread_time()
                 with wire.one_wakeup() if phase == "send" else contextlib.nullcontext():
                     self._each(tickers, phase)
-                cpu = time.thread_time() - cpu
-                if phase == "draw":
-                    self.costs.share(cpu)
-                else:
-                    self.costs.add("physics" if phase == "step" else "send", cpu)
+                self.costs.phase(phase, time.thread_time() - cpu)
                 marks.append(time.perf_counter())
             for i, name in enumerate(PHASES):  # wall ms per tick, smoothed
                 self.phase_ms[name] = 0.9 * self.phase_ms[name] + 0.1 * (marks[i + 1] - marks[i]) * 1e3
