@@ -326,15 +326,23 @@ class _Window:
         self.zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
 
     def hook(self, v: Any) -> Any:
-        t = type(v)
-        if t is np.ndarray:  # as viser's walk: a copy only when not contiguous
+        # As viser's walk: an array (a subclass such as np.matrix too) copied only when not
+        # contiguous; numpy scalars float() before .item(), since a longdouble's .item() is
+        # a longdouble again (msgspec would call this hook forever).
+        if isinstance(v, np.ndarray):
             self.buffers.append(v.data if v.flags.c_contiguous else v.copy().data)
             return {"__binary_index": len(self.buffers) - 1, "dtype": v.dtype.str}
-        if t is _Walked:
+        if type(v) is _Walked:
             return v.message.as_serializable_dict(self.buffers)
-        if isinstance(v, np.generic):  # as viser's walk: float(), int(), bool() or .item()
+        if isinstance(v, np.floating):
+            return float(v)
+        if isinstance(v, np.integer):
+            return int(v)
+        if isinstance(v, np.bool_):
+            return bool(v)
+        if isinstance(v, np.generic):
             return v.item()
-        raise TypeError(f"cannot serialise a {t.__name__}")
+        raise TypeError(f"cannot serialise a {type(v).__name__}")
 
     def messages(self, outgoing: Sequence[InfraMessage]) -> tuple[msgspec.Raw, list[memoryview]]:
         """The messages of ``outgoing`` as msgpack, and their binary buffers."""

@@ -269,6 +269,9 @@ def test_a_frame_s_messages_are_serialised_as_viser_serialises_them(monkeypatch)
         M.GuiUpdateMessage("a1b2", {"data": (np.arange(3.0),), "ticks": {1: "one"}}),  # an int key
         M.GuiUpdateMessage("a1b2", {"splits": [1.0, np.float32(2.0)]}),
         M.GuiUpdateMessage("a1b2", {"flag": np.bool_(False), "name": np.str_("x")}),
+        # nested: a longdouble (its .item() is a longdouble: float() first) and an array's subclass
+        M.GuiUpdateMessage("a1b2", {"k": [np.longdouble(1.5), np.float16(0.5), np.uint64(2**63)]}),
+        M.GuiUpdateMessage("a1b2", {"k": [np.arange(2.0).view(type("Sub", (np.ndarray,), {}))]}),
     ]
 
     def viser_window(messages):
