@@ -265,11 +265,12 @@ class Load:
 def die_with_parent(parent: int = 0) -> None:
     """Ask Linux to SIGTERM this process when the thread that started it ends (with its
     process, even one killed outright); ``parent``: exit now if that process is gone already."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    if sys.platform.startswith("linux"):  # elsewhere no prctl (and ctypes.CDLL(None) raises on Windows)
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
     if parent and os.getppid() != parent:
         sys.exit(0)
 

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -209,6 +210,21 @@ def test_the_background_compile_runs_at_low_priority_and_ends_with_the_server(tm
     while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not Path(f"/proc/{pid}").exists(), "the compile's child outlived its server"
+
+
+def test_dying_with_the_parent_is_asked_of_linux_only(monkeypatch):
+    """Off Linux ``die_with_parent`` does nothing (no prctl; on Windows ``ctypes.CDLL(None)``
+    raises TypeError), so the compile child and the lab workers start there too."""
+    import ctypes
+
+    from footlab.server import labworker
+
+    def no_libc(*args, **kwargs):
+        raise TypeError("argument of type 'NoneType' is not iterable")  # Windows' CDLL(None)
+
+    monkeypatch.setattr(ctypes, "CDLL", no_libc)
+    monkeypatch.setattr(sys, "platform", "win32")
+    labworker.die_with_parent(os.getppid())  # returns: nothing asked, the parent is alive
 
 
 # --- footlab design --table: CSV in, JSON or CSV out ----------------------------------------
