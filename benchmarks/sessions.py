@@ -15,8 +15,10 @@ is reset; the other half stay on ``coupled``.
 Per N it reports, from GET /api/lab/sessions sampled once a second, the lowest and median
 real-time factor and scene rate over every session and sample, the messages and bytes the
 tabs received, the CPU of the server's processes (CPU cores) and of the tabs themselves (tabs:
-this process, on the same cores as the server). A count is held when every session
-kept a real-time factor >= 0.97 and a scene rate >= 30 Hz in every sample. It also prints
+this process, on the same cores as the server), and the most frames a second any session had
+merged into one still waiting for its browser (merged/s: drawn, never seen as such). A count
+is held when every session kept a real-time factor >= 0.97 and a scene rate >= 30 Hz in
+every sample, less its merged frames a second. It also prints
 where a session-second of CPU goes (physics, frame assembly, scene diffing, plots and
 readouts, queueing the updates, viser's event loop serialising and sending them, the rest of
 the worker process, and the API process relaying the WebSocket), and the physics-only
@@ -216,7 +218,22 @@ async def measure(base: str, n: int, seconds: float, proto: str, api_pid: int | 
         r, h = s["real_time_factor"] or 0.0, s["scene_rate"] or 0.0
         old = worst.get(s["id"], (9.0, 999.0))
         worst[s["id"]] = (min(old[0], r), min(old[1], h))
-    ok = sum(1 for r, h in worst.values() if r >= 0.97 and h >= 30) if len(worst) == n else 0
+    # Frames drawn but merged into one still waiting for its browser (viser's loop, or the
+    # network, behind): the browser never saw them, so they do not count towards its 30 Hz.
+    # Per session, over the window.
+    seen: dict[str, list[dict]] = {}
+    for s in rows:
+        seen.setdefault(s["id"], []).append(s)
+    merged = {
+        i: (v[-1]["frames_merged"] - v[0]["frames_merged"]) / (v[-1]["age"] - v[0]["age"])
+        for i, v in seen.items()
+        if len(v) > 1 and v[-1]["age"] > v[0]["age"] and "frames_merged" in v[0]
+    }
+    ok = (
+        sum(1 for i, (r, h) in worst.items() if r >= 0.97 and h - merged.get(i, 0.0) >= 30)
+        if len(worst) == n
+        else 0
+    )
     # ms of CPU per session-second, by stage
     per = 1e3 / (wall * n)
     breakdown = {k: (w1.get(k, 0.0) - w0.get(k, 0.0)) * per for k in STAGES}
@@ -230,6 +247,7 @@ async def measure(base: str, n: int, seconds: float, proto: str, api_pid: int | 
         "rtf_median": statistics.median(rtf),
         "scene_hz_min": min(rate),
         "scene_hz_median": statistics.median(rate),
+        "merged_per_s_max": max(merged.values(), default=float("nan")),
         "client_msgs_per_s": statistics.median(msg_rate),
         "kib_per_s_total": kbps,
         "cpu_cores": sum(cpu.values()),
@@ -326,7 +344,7 @@ def sweep(
     proto = f"viser-v{viser.__version__}"
     head = (
         f"{'N':>4} {'RTF min':>8} {'RTF med':>8} {'scene Hz min':>12} {'med':>6} "
-        f"{'msgs/s/client':>13} {'KiB/s':>8} {'CPU cores':>9} {'tabs':>5} {'held':>7}"
+        f"{'merged/s':>8} {'msgs/s/client':>13} {'KiB/s':>8} {'CPU cores':>9} {'tabs':>5} {'held':>7}"
     )
     print(head)
     results = []
@@ -339,7 +357,7 @@ def sweep(
             break
         print(
             f"{n:>4} {r['rtf_min']:>8.3f} {r['rtf_median']:>8.3f} {r['scene_hz_min']:>12.1f} "
-            f"{r['scene_hz_median']:>6.1f} {r['client_msgs_per_s']:>13.1f} {r['kib_per_s_total']:>8.0f} "
+            f"{r['scene_hz_median']:>6.1f} {r['merged_per_s_max']:>8.2f} {r['client_msgs_per_s']:>13.1f} {r['kib_per_s_total']:>8.0f} "
             f"{r['cpu_cores']:>9.2f} {r['tabs_cores']:>5.2f} {r['real_time_sessions']:>3}/{n}",
             flush=True,
         )

@@ -101,6 +101,7 @@ class LabView:
                         auto_close_seconds=4.0,
                         color="red" if fell else "blue",
                     )
+        self.session.frames_merged = wire.merged(self.client)
         watch, f = self.watch, self._frame
         if watch is not None and f is not None:  # once for every viewer of this session
             watch.render(f, self._plots)

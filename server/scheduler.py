@@ -446,6 +446,7 @@ class SessionRegistry:
                     "offsets": list(s.offsets),
                     "falls": s.falls,
                     "errors": s.errors,
+                    "frames_merged": s.frames_merged,
                     "age": round(time.monotonic() - s.created, 2),
                 }
             )

@@ -284,6 +284,7 @@ class LabSession:
         self._record()
         self.errors = 0  # exceptions contained in this session
         self.falls = 0
+        self.frames_merged = 0  # frames drawn but merged into one its browser had not been sent yet
 
     # -- events -----------------------------------------------------------------------------
     def _note(self, kind: str, foot: str | None = None, **fields) -> None:

@@ -236,8 +236,15 @@ def _push_batch(buffer: AsyncMessageBuffer, batch: FrameBatch) -> None:
         tail = buffer.message_from_id.get(buffer.message_counter - 1)
         if type(tail) is FrameBatch and not tail.taken:  # the client has not caught up yet
             tail.merge(batch.messages)
+            buffer.footlab_merged = getattr(buffer, "footlab_merged", 0) + 1  # type: ignore[attr-defined]
             return
     buffer.push(batch)
+
+
+def merged(client: Any) -> int:
+    """How many frames were merged into one still waiting for ``client``'s window: frames
+    drawn that its browser never saw as such (viser's loop, or the network, fell behind)."""
+    return getattr(client._websock_connection.get_message_buffer(), "footlab_merged", 0)
 
 
 def _unbatched(outgoing: Sequence[InfraMessage]) -> Iterator[M.Message]:

@@ -434,6 +434,7 @@ def test_sessions_report_their_rates():
         row = info["sessions"][0]
         assert info["count"] == 1 and info["cap"] == 2 and row["case"] == "coupled"
         assert row["real_time_factor"] > 0 and row["scene_rate"] > 0
+        assert row["frames_merged"] == 0, "no browser: no frame merged into one waiting for it"
     finally:
         reg.close_all()
 

@@ -570,6 +570,7 @@ def test_a_frame_is_one_entry_of_its_client_s_buffer_and_reads_as_if_pushed_one_
     frame(mine, client, first, elsewhere=[(other, pos("/z", 0.0)), (other, pos("/y", 0.0))])
     frame(mine, client, second)
     assert len(mine.buffer.message_from_id) == 1, "two frames before a window: one entry"
+    assert wire.merged(client) == 1 and wire.merged(SimpleNamespace(_websock_connection=other)) == 0
     assert len(other.buffer.message_from_id) == 2, "another client's messages are its own"
     ours = window(mine.buffer)
     assert ours == pushed_one_by_one(first + second)
@@ -592,6 +593,7 @@ def test_a_frame_is_one_entry_of_its_client_s_buffer_and_reads_as_if_pushed_one_
     assert (
         fresh is not entry and not fresh.taken and [m.position for m in fresh.messages] == [(6.0, 0.0, 0.0)]
     )
+    assert wire.merged(client) == 1, "a frame after a window took the last, or after a message, is not merged"
 
     frame(broadcast, SimpleNamespace(_websock_connection=broadcast), first)
     assert [type(m) for m in broadcast.buffer.message_from_id.values()] == [type(m) for m in first]
@@ -601,6 +603,7 @@ def test_a_frame_is_one_entry_of_its_client_s_buffer_and_reads_as_if_pushed_one_
     window(mine.buffer)
     frame(mine, client, [pos("/r", 1.0), pos("/s", 1.0)])
     frame(mine, client, [M.RemoveSceneNodeMessage("/r")])
+    assert wire.merged(client) == 2
     assert window(mine.buffer) == pushed_one_by_one(
         [pos("/r", 1.0), pos("/s", 1.0), M.RemoveSceneNodeMessage("/r")]
     )
@@ -617,6 +620,7 @@ def test_a_frame_is_one_entry_of_its_client_s_buffer_and_reads_as_if_pushed_one_
         mine.queue_message(pos("/b", 8.0))
     got = window(mine.buffer)
     assert [m.get("name") or m["updates"]["content"] for m in got] == ["/a", "from a callback", "/b"]
+    assert wire.merged(client) == 2, "the frame so far and its rest after a callback's message: not merged"
 
     # A message viser records (a scene serializer registered meanwhile) is queued as viser
     # queues it, after what the frame had before it.
