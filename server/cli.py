@@ -362,7 +362,7 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
 
 
 def _serve(args: argparse.Namespace) -> None:
-    from footlab.server.serve import ServeSettings, run
+    from footlab.server.serve import ServeSettings, listen_socket, run
 
     labs = args.lab_workers or cores()
     settings = ServeSettings(
@@ -376,6 +376,12 @@ def _serve(args: argparse.Namespace) -> None:
     )
     if settings.max_sessions < labs:
         raise InputError(f"--max-sessions ({settings.max_sessions}) must be at least --lab-workers ({labs})")
+    sock = listen_socket(settings.host, settings.port)
+    host, port = sock.getsockname()[:2]
+    shown = f"[{host}]" if ":" in host else host
+    print(
+        f"footlab serve: http://{shown}:{port}/ (it answers once the lab is up)", file=sys.stderr, flush=True
+    )
     # The designer's compiled kernels, built on the first start after an install and cached
     # on disk by numba after that, so that no request waits for a compile (and the workers
     # load them from the cache): the two-foot cases' here before listening, the other foot
@@ -388,7 +394,10 @@ def _serve(args: argparse.Namespace) -> None:
         name="footlab-compile",
         daemon=True,
     ).start()
-    run(settings, lab_port=args.lab_port)
+    try:
+        run(settings, lab_port=args.lab_port, sock=sock)
+    finally:
+        sock.close()
 
 
 def main(argv: list[str] | None = None) -> int:

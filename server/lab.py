@@ -128,14 +128,12 @@ class Lab:
         index: int = 0,
         max_viewers: int = 500,
     ) -> None:
-        import viser
-
         self.index = index
         self.boot = secrets.token_hex(2)
         self.registry = SessionRegistry(max_sessions)
         self.actions = Actions()
         self.watches = Watches(max_viewers)
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server = wire.quiet_server(host, port)
         self.server.gui.configure_theme(show_logo=False)
         # The default preset for a typical canvas; each browser's own canvas is framed once known.
         view = initial_view()

@@ -15,7 +15,8 @@ API on another loopback port that the app's proxy calls (``server.labcluster``):
 Every call carries the token the supervisor made for this run (``X-Footlab-Token``): the
 ports are on loopback, and nothing else on the machine should reserve places or read the
 sessions. ``LabWorkers`` starts the worker processes, restarts one that dies or is killed
-(on the same ports, so the proxy finds it again), and stops them all. In tests a
+(on the same control port, which it holds between runs, so the proxy finds it again), and
+stops them all. In tests a
 ``LabNode`` also runs inside the app's own process (``LabConfig(workers=0)``).
 """
 
@@ -79,6 +80,7 @@ class ControlServer(ThreadingHTTPServer):
 
     request_queue_size = 1024  # the kernel caps it at net.core.somaxconn
     daemon_threads = True
+    allow_reuse_port = True  # binds beside its supervisor's hold on the port (``hold_port``)
 
 
 class LabNode:
@@ -333,10 +335,22 @@ def main(argv: list[str] | None = None) -> int:
 # -- the supervisor ----------------------------------------------------------------------------
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def hold_port() -> tuple[int, socket.socket | None]:
+    """A loopback port held for a worker's control API: bound with ``SO_REUSEPORT``, never
+    listening. The worker binds it beside this hold; between its runs a connection is
+    refused (the app sees a dead worker at once) and no other process takes the port. A
+    port only picked here and bound by the worker seconds later, after its warm-up, was
+    once taken meanwhile (a test's connection), and the worker could not start. Without
+    ``SO_REUSEPORT`` (Windows) the hold is let go at once: the port is only picked."""
+    s = socket.socket()
+    reuse = hasattr(socket, "SO_REUSEPORT")
+    if reuse:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    if not reuse:
+        s.close()
+    return port, s if reuse else None
 
 
 def split(total: int, parts: int) -> list[int]:
@@ -368,11 +382,12 @@ class LabWorkers:
             raise FootlabError(f"lab workers must be >= 1; got {n}")
         if max_sessions < n:
             raise FootlabError(f"max sessions ({max_sessions}) must be at least the lab workers ({n})")
+        self._held = [hold_port() for _ in range(n)]
         self.configs = [
             WorkerConfig(
                 index=i,
                 max_sessions=cap,
-                control_port=free_port(),
+                control_port=self._held[i][0],
                 viser_port=viser_port + i if viser_port else 0,
                 max_viewers=max_viewers,
                 token=secrets.token_urlsafe(16),
@@ -468,6 +483,9 @@ class LabWorkers:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        for _, held in self._held:
+            if held is not None:
+                held.close()
 
 
 if __name__ == "__main__":

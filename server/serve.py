@@ -27,6 +27,7 @@ import json
 import logging
 import os
 import resource
+import socket
 import time
 from dataclasses import asdict, dataclass, field, replace
 
@@ -209,6 +210,24 @@ def uvicorn_options(settings: ServeSettings) -> dict:
     )
 
 
+def listen_socket(host: str, port: int) -> socket.socket:
+    """The app's socket, bound first thing (uvicorn would bind only after the app's startup,
+    seconds of kernel builds and lab workers later): a port in use is an error at once that
+    names it, and a port found free (``--port 0``: any) is held from then on."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET  # as uvicorn reads --host
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as e:
+        sock.close()
+        raise FootlabError(
+            f"cannot listen on {host}:{port}: {e.strerror or e}; is another server there? give another --port"
+        ) from None
+    sock.set_inheritable(True)  # uvicorn's API processes inherit it
+    return sock
+
+
 def _freeze() -> None:
     # What is loaded now (numpy, scipy, MuJoCo, FastAPI, the app) lives as long as the process.
     # Frozen, the garbage collector no longer walks it on every full pass: those passes took
@@ -237,8 +256,9 @@ def app_from_env():
     return app
 
 
-def run(settings: ServeSettings, lab_port: int = 0) -> None:
-    """Start the lab workers and serve the app until interrupted."""
+def run(settings: ServeSettings, lab_port: int = 0, sock: socket.socket | None = None) -> None:
+    """Start the lab workers and serve the app until interrupted, on ``sock`` if given (from
+    ``listen_socket``), else on the settings' host and port."""
     import uvicorn
 
     from footlab.server.app import create_app
@@ -246,6 +266,8 @@ def run(settings: ServeSettings, lab_port: int = 0) -> None:
 
     quiet_repeats()
     options = uvicorn_options(settings)
+    if sock is not None:
+        options["fd"] = sock.fileno()
     if settings.api_workers == 1:
         app = create_app(
             lab=LabConfig(

@@ -42,10 +42,8 @@ class Watch:
     """One session's broadcast view: a viser server, its scene and read-only panels."""
 
     def __init__(self, session: LabSession, watches: Watches) -> None:
-        import viser
-
         self.session, self.watches = session, watches
-        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        self.server = wire.quiet_server("127.0.0.1", 0)
         self.server.gui.configure_theme(show_logo=False, control_width="large")
         view = initial_view(width=WATCH_CANVAS[0], height=WATCH_CANVAS[1])
         self.server.initial_camera.fov = view.fov

@@ -45,6 +45,18 @@ from websockets.protocol import Side, State
 from footlab.server.connections import frame_head
 
 
+def quiet_server(host: str, port: int) -> Any:
+    """A ``viser.ViserServer`` without its banner: viser 1.1 prints one with its own
+    loopback port whatever ``verbose`` says, one per worker and per watch, and a lecturer
+    reading ``footlab serve``'s output would open that port instead of footlab's."""
+    import io
+
+    import viser
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        return viser.ViserServer(host=host, port=port, verbose=False)
+
+
 class LoopSideEvent(asyncio.Event):
     """An ``asyncio.Event`` that only its own event loop sets.
 

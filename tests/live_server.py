@@ -23,8 +23,13 @@ def free_port() -> int:
 def live_server(app, timeout: float = 20.0, **options):
     """Yield the base URL (http://127.0.0.1:PORT) while uvicorn serves ``app`` (lifespan
     included); stop it on exit. ``options`` override uvicorn's settings (``ws="websockets-sansio"``:
-    uvicorn's own WebSocket protocol, so the proxy relays through ASGI)."""
-    port = free_port()
+    uvicorn's own WebSocket protocol, so the proxy relays through ASGI). The port is bound
+    here and its socket handed to uvicorn, which binds only after the app's startup (the
+    lab workers' warm-up, seconds): a port merely picked could be taken meanwhile."""
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
     config = uvicorn.Config(
         app,
         **{
@@ -38,7 +43,7 @@ def live_server(app, timeout: float = 20.0, **options):
         },
     )
     server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     end = time.monotonic() + timeout
     while not server.started:
@@ -50,3 +55,4 @@ def live_server(app, timeout: float = 20.0, **options):
     finally:
         server.should_exit = True
         thread.join(timeout)
+        sock.close()

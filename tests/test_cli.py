@@ -3,10 +3,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import queue
+import socket
 import subprocess
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -14,7 +18,6 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from live_server import free_port
 
 from footlab.server.app import create_app
 from footlab.server.cli import main
@@ -156,25 +159,37 @@ def test_bad_jsonl_line_names_the_line(tmp_path, capsys):
 
 
 def test_serve_answers_healthz():
-    port = free_port()
+    """``--port 0``: the port footlab serve found free is the one it prints and answers on
+    (a port a test picks and footlab binds seconds later could be taken meanwhile)."""
     proc = subprocess.Popen(
-        [*FOOTLAB, "serve", "--host", "127.0.0.1", "--port", str(port)],
+        [*FOOTLAB, "serve", "--host", "127.0.0.1", "--port", "0"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
     )
+    lines: queue.Queue[str] = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stderr], daemon=True)
+    reader.start()
     try:
         deadline = time.monotonic() + 60  # a start, not its speed: other tests may hold the cores
+        seen = []
+        while not (shown := [x for x in seen if x.startswith("footlab serve: http://127.0.0.1:")]):
+            assert proc.poll() is None, f"footlab serve exited: {seen}"
+            with contextlib.suppress(queue.Empty):
+                seen.append(lines.get(timeout=max(0.01, deadline - time.monotonic())))
+            assert time.monotonic() < deadline, f"footlab serve printed no URL within 60 s: {seen}"
+        base = shown[0].split()[2].rstrip("/")
+        assert int(base.rsplit(":", 1)[1]) > 0, shown
         while True:
-            assert proc.poll() is None, f"footlab serve exited: {proc.stderr.read()}"
+            assert proc.poll() is None, f"footlab serve exited: {seen}"
             try:
-                r = httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1)
+                r = httpx.get(f"{base}/healthz", timeout=1)
                 break
             except httpx.TransportError:
                 assert time.monotonic() < deadline, "footlab serve did not answer within 60 s"
                 time.sleep(0.1)
         assert r.status_code == 200 and r.json() == {"status": "ok"}
-        d = httpx.post(f"http://127.0.0.1:{port}/api/design", json={"case": "sum"}, timeout=10)
+        d = httpx.post(f"{base}/api/design", json={"case": "sum"}, timeout=10)
         assert d.status_code == 200 and d.json()["case"] == "sum"
     finally:
         proc.terminate()
@@ -183,7 +198,20 @@ def test_serve_answers_healthz():
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+        reader.join(10)  # to the pipe's end, which the server's exit closes
         proc.stderr.close()
+
+
+def test_serve_on_a_port_in_use_says_so_at_once():
+    """Before any kernel build or lab worker: the port, and what to do."""
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        r = footlab("serve", "--host", "127.0.0.1", "--port", str(port))
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert f"cannot listen on 127.0.0.1:{port}" in r.stderr and "--port" in r.stderr, r.stderr
+    assert "lab worker" not in r.stderr and "compiled" not in r.stderr, r.stderr
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")

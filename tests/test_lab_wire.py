@@ -672,3 +672,12 @@ def test_every_window_a_live_session_sends_is_encoded_as_viser_encodes_it(monkey
         lab.stop()
     assert len(compared) > 60 and sum(n > 0 for n in compared) > 10, "frames and plot rounds were sent"
     assert differ == [], differ[:3]
+
+
+def test_a_lab_s_viser_server_prints_no_banner_with_its_internal_port(capsys):
+    server = wire.quiet_server("127.0.0.1", 0)
+    try:
+        out = capsys.readouterr().out
+        assert str(server.get_port()) not in out and "viser" not in out, out
+    finally:
+        server.stop()

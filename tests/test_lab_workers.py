@@ -12,14 +12,16 @@ import signal
 import socket
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from urllib.parse import urlsplit
 
+import pytest
 from lab_client import wait_for
 from live_server import live_server
 from test_lab_proxy import closed, sessions, viser_client
 
 from footlab.server.app import create_app
 from footlab.server.labcluster import LabConfig
-from footlab.server.labworker import ControlServer, split
+from footlab.server.labworker import ControlServer, hold_port, split
 from footlab.server.proxy import RESTARTED, WORKER_GONE
 
 
@@ -62,6 +64,33 @@ def test_the_control_api_takes_a_lecture_halls_burst_of_connections():
     assert handshakes(ControlServer) == 100
 
 
+def refused(port: int) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=2).close()
+    except ConnectionRefusedError:
+        return True
+    return False
+
+
+def test_a_worker_s_control_port_is_held_for_it_between_its_runs():
+    """The supervisor holds each worker's control port (bound, not listening): no other
+    process takes it while the worker warms up or restarts (a port only picked once was
+    taken meanwhile, and the worker could not start), and a call while no worker listens is
+    refused at once rather than left waiting."""
+    port, held = hold_port()
+    try:
+        for _ in range(2):  # a worker's run, then its restart's
+            assert refused(port), "no worker listening: refused, not queued"
+            with socket.socket() as other, pytest.raises(OSError):
+                other.bind(("127.0.0.1", port))
+            server = ControlServer(("127.0.0.1", port), BaseHTTPRequestHandler)
+            assert not refused(port), "the worker binds and listens beside the hold"
+            server.server_close()
+    finally:
+        if held is not None:
+            held.close()
+
+
 def test_two_workers_a_killed_one_restarts_and_the_other_is_untouched():
     app = create_app(lab=LabConfig(workers=2, max_sessions=8))
     with live_server(app, timeout=90) as base:
@@ -85,6 +114,9 @@ def test_two_workers_a_killed_one_restarts_and_the_other_is_untouched():
                 wait_for, lambda: {s["worker"] for s in sessions(base)["sessions"]} == {0}, 5.0
             )
             assert gone and time.monotonic() - t0 < 5.5, sessions(base)
+            control = urlsplit(app.state.lab.endpoints[1].url).port
+            with socket.socket() as other, pytest.raises(OSError):  # held for its restart
+                other.bind(("127.0.0.1", control))
             # ... its students are told (with the one close code viser's client shows) ...
             closes = await asyncio.gather(*(closed(t, 3) for t in tabs), return_exceptions=True)
             told = [c for c in closes if not isinstance(c, BaseException)]
