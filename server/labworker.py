@@ -16,8 +16,8 @@ Every call carries the token the supervisor made for this run (``X-Footlab-Token
 ports are on loopback, and nothing else on the machine should reserve places or read the
 sessions. ``LabWorkers`` starts the worker processes, restarts one that dies or is killed
 (on the same control port, which it holds between runs, so the proxy finds it again), and
-stops them all. In tests a
-``LabNode`` also runs inside the app's own process (``LabConfig(workers=0)``).
+stops them all. In tests a ``LabNode`` also runs inside the app's own process
+(``LabConfig(workers=0)``).
 """
 
 from __future__ import annotations
@@ -340,7 +340,7 @@ def hold_port() -> tuple[int, socket.socket | None]:
     listening. The worker binds it beside this hold; between its runs a connection is
     refused (the app sees a dead worker at once) and no other process takes the port. A
     port only picked here and bound by the worker seconds later, after its warm-up, was
-    once taken meanwhile (a test's connection), and the worker could not start. Without
+    once taken meanwhile (in CI, by another process), and the worker could not start. Without
     ``SO_REUSEPORT`` (Windows) the hold is let go at once: the port is only picked."""
     s = socket.socket()
     reuse = hasattr(socket, "SO_REUSEPORT")
