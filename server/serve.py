@@ -213,9 +213,11 @@ def uvicorn_options(settings: ServeSettings) -> dict:
 def listen_socket(host: str, port: int) -> socket.socket:
     """The app's socket, bound first thing (uvicorn would bind only after the app's startup,
     seconds of kernel builds and lab workers later): a port in use is an error at once that
-    names it, and a port found free (``--port 0``: any) is held from then on."""
+    names it, and a port found free (``--port 0``: any) is held from then on (one API
+    process: it serves on this socket; several: uvicorn binds the port again as they start)."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET  # as uvicorn reads --host
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # IPPROTO_TCP named, as uvicorn does: asyncio sets TCP_NODELAY only on such sockets' connections
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((host, port))
@@ -224,7 +226,6 @@ def listen_socket(host: str, port: int) -> socket.socket:
         raise FootlabError(
             f"cannot listen on {host}:{port}: {e.strerror or e}; is another server there? give another --port"
         ) from None
-    sock.set_inheritable(True)  # uvicorn's API processes inherit it
     return sock
 
 
@@ -266,8 +267,6 @@ def run(settings: ServeSettings, lab_port: int = 0, sock: socket.socket | None =
 
     quiet_repeats()
     options = uvicorn_options(settings)
-    if sock is not None:
-        options["fd"] = sock.fileno()
     if settings.api_workers == 1:
         app = create_app(
             lab=LabConfig(
@@ -279,13 +278,19 @@ def run(settings: ServeSettings, lab_port: int = 0, sock: socket.socket | None =
             allowed_origins=list(settings.allowed_origins) or None,
         )
         _freeze()
-        uvicorn.run(app, **options)
+        uvicorn.Server(uvicorn.Config(app, **options)).run(sockets=None if sock is None else [sock])
         return
     workers = LabWorkers(
         settings.lab_workers, settings.max_sessions, viser_port=lab_port, max_viewers=settings.max_viewers
     )
     try:
         os.environ[ENV] = replace(settings, endpoints=tuple(workers.endpoints)).to_env()
+        if sock is not None:
+            # uvicorn binds the port again at once for its processes, with its own socket.
+            # (Not handed to it as ``fd``: uvicorn labels such a socket AF_UNIX, and asyncio then
+            # leaves Nagle on for every connection: +40 ms a request, seen in benchmarks/load.py.)
+            options["port"] = sock.getsockname()[1]  # the one found for --port 0
+            sock.close()
         uvicorn.run(
             "footlab.server.serve:app_from_env", factory=True, workers=settings.api_workers, **options
         )

@@ -26,7 +26,7 @@ def live_server(app, timeout: float = 20.0, **options):
     uvicorn's own WebSocket protocol, so the proxy relays through ASGI). The port is bound
     here and its socket handed to uvicorn, which binds only after the app's startup (the
     lab workers' warm-up, seconds): a port merely picked could be taken meanwhile."""
-    sock = socket.socket()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)  # asyncio's TCP_NODELAY
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
