@@ -32,7 +32,8 @@ def test_callers_at_the_same_time_share_one_request_per_worker():
         rows = await asyncio.gather(*(lab.statuses(0.5) for _ in range(200)))
         assert sorted(asked) == ["w01", "w12"], f"{len(asked)} requests for 200 callers"
         assert all(st is not None and st["cap"] == 4 for r in rows for _, st in r)
-        await asyncio.gather(*(lab.statuses(0.5) for _ in range(50)))
+        # a minute's age: reused however slowly a loaded machine gets here (0.5 s failed once in CI)
+        await asyncio.gather(*(lab.statuses(60.0) for _ in range(50)))
         assert len(asked) == 2, "a fresh status is reused"
         await asyncio.gather(*(lab.statuses(0.0) for _ in range(50)))
         assert len(asked) == 4, "a caller that wants it fresh asks again, once per worker"
