@@ -88,6 +88,7 @@ _buffer_init = AsyncMessageBuffer.__init__
 def _safe_buffer_init(self: AsyncMessageBuffer, *args: Any, **kwargs: Any) -> None:
     _buffer_init(self, *args, **kwargs)
     self.message_event = LoopSideEvent(self.event_loop)
+    self.footlab_merged = 0  # type: ignore[attr-defined]  # frames merged into a pending one (``merged``)
 
 
 AsyncMessageBuffer.__init__ = _safe_buffer_init  # type: ignore[method-assign]  # before any server is made
@@ -248,7 +249,7 @@ def _push_batch(buffer: AsyncMessageBuffer, batch: FrameBatch) -> None:
         tail = buffer.message_from_id.get(buffer.message_counter - 1)
         if type(tail) is FrameBatch and not tail.taken:  # the client has not caught up yet
             tail.merge(batch.messages)
-            buffer.footlab_merged = getattr(buffer, "footlab_merged", 0) + 1  # type: ignore[attr-defined]
+            buffer.footlab_merged += 1  # type: ignore[attr-defined]
             return
     buffer.push(batch)
 
@@ -256,7 +257,7 @@ def _push_batch(buffer: AsyncMessageBuffer, batch: FrameBatch) -> None:
 def merged(client: Any) -> int:
     """How many frames were merged into one still waiting for ``client``'s window: frames
     drawn that its browser never saw as such (viser's loop, or the network, fell behind)."""
-    return getattr(client._websock_connection.get_message_buffer(), "footlab_merged", 0)
+    return client._websock_connection.get_message_buffer().footlab_merged
 
 
 def _unbatched(outgoing: Sequence[InfraMessage]) -> Iterator[M.Message]:

@@ -11,6 +11,7 @@ from contextlib import contextmanager
 import uvicorn
 
 from footlab.server.relay import LabWebSocketProtocol
+from footlab.server.serve import listen_socket
 
 
 def free_port() -> int:
@@ -26,9 +27,7 @@ def live_server(app, timeout: float = 20.0, **options):
     uvicorn's own WebSocket protocol, so the proxy relays through ASGI). The port is bound
     here and its socket handed to uvicorn, which binds only after the app's startup (the
     lab workers' warm-up, seconds): a port merely picked could be taken meanwhile."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)  # asyncio's TCP_NODELAY
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind(("127.0.0.1", 0))
+    sock = listen_socket("127.0.0.1", 0)  # as footlab serve binds its own
     port = sock.getsockname()[1]
     config = uvicorn.Config(
         app,
