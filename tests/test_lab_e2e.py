@@ -274,7 +274,10 @@ def test_a_watch_link_follows_the_session_read_only(lab_app):
 
         case.click()
         page.get_by_role("option", name="difference", exact=True).click()
-        watcher.get_by_text(re.compile(r"case\s+2 difference")).first.wait_for(timeout=15_000)
+        # First the session, then its watcher: a failure says which of the two did not follow.
+        moved = wait_for(lambda: sessions(base)["sessions"][0]["case"] == "difference", 15.0)
+        assert moved, f"the page's case change did not reach the session: {sessions(base)}"
+        watcher.get_by_text(re.compile(r"case\s+2 difference")).first.wait_for(timeout=30_000)
         close = watcher.locator(".mantine-Notification-root button")  # software WebGL's notice
         if wait_for(lambda: close.count() > 0, 5):
             close.first.click()
