@@ -393,7 +393,8 @@ def serve(workers: int, cap: int):
 
 async def presenter(base: str, n: int, seconds: float, proto: str) -> dict:
     """One student's moving session (coupled, pushed every 0.4 s) and ``n`` viewers of its
-    watch link: the session's real-time factor and scene rate, each viewer's update rate."""
+    watch link: the session's real-time factor and scene rate, each viewer's update rate and
+    the bytes it receives (what a lecture hall's network carries per viewer)."""
     t0 = time.monotonic()  # the previous run's session ends first (else its watch link is taken)
     while (await asyncio.to_thread(get, base + "/api/lab/sessions"))["count"] and time.monotonic() - t0 < 15:
         await asyncio.sleep(0.2)
@@ -415,7 +416,7 @@ async def presenter(base: str, n: int, seconds: float, proto: str) -> dict:
             raise RuntimeError(f"only {got} of {n} viewers attached in 60 s")
         await asyncio.sleep(0.3)
     await asyncio.sleep(3.5)
-    m0 = [v.messages for v in viewers]
+    m0, b0 = [v.messages for v in viewers], [v.bytes for v in viewers]
     w0 = time.monotonic()
     samples = []
     while time.monotonic() - w0 < seconds:
@@ -423,6 +424,7 @@ async def presenter(base: str, n: int, seconds: float, proto: str) -> dict:
         samples.append((await asyncio.to_thread(get, base + "/api/lab/sessions"))["sessions"][0])
     wall = time.monotonic() - w0
     rates = sorted((v.messages - m) / wall for v, m in zip(viewers, m0, strict=True))
+    kib = sorted((v.bytes - b) / wall / 1024 for v, b in zip(viewers, b0, strict=True))
     stop.set()
     await asyncio.gather(*tasks, return_exceptions=True)
     return {
@@ -431,6 +433,7 @@ async def presenter(base: str, n: int, seconds: float, proto: str) -> dict:
         "scene_hz_min": min(s["scene_rate"] or 0.0 for s in samples),
         "viewer_hz_min": rates[0],
         "viewer_hz_median": rates[len(rates) // 2],
+        "viewer_kib_s_median": kib[len(kib) // 2],
     }
 
 
@@ -475,12 +478,14 @@ def main() -> int:
         try:
             print(
                 f"{'viewers':>8} {'session RTF min':>16} {'scene Hz min':>13} {'viewer Hz min':>14} {'median':>7}"
+                f" {'KiB/s each':>11} {'Mbit/s all':>11}"
             )
             for n in [int(x) for x in args.viewers.split(",")]:
                 r = asyncio.run(presenter(base, n, args.seconds, proto))
                 print(
                     f"{n:>8} {r['rtf_min']:>16.3f} {r['scene_hz_min']:>13.1f} {r['viewer_hz_min']:>14.1f} "
-                    f"{r['viewer_hz_median']:>7.1f}",
+                    f"{r['viewer_hz_median']:>7.1f} {r['viewer_kib_s_median']:>11.1f} "
+                    f"{r['viewer_kib_s_median'] * n * 8 * 1024 / 1e6:>11.1f}",
                     flush=True,
                 )
                 time.sleep(2)
