@@ -288,7 +288,7 @@ def run(settings: ServeSettings, lab_port: int = 0, sock: socket.socket | None =
         if sock is not None:
             # uvicorn binds the port again at once for its processes, with its own socket.
             # (Not handed to it as ``fd``: uvicorn labels such a socket AF_UNIX, and asyncio then
-            # leaves Nagle on for every connection: +40 ms a request, seen in benchmarks/load.py.)
+            # leaves Nagle on for every connection, delaying each answer; README, "Command line".)
             options["port"] = sock.getsockname()[1]  # the one found for --port 0
             sock.close()
         uvicorn.run(
