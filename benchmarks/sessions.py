@@ -377,7 +377,7 @@ def sweep(
 def serve(workers: int, cap: int):
     """(base URL, the server process) of ``footlab serve`` with ``workers`` lab workers."""
     port = free_port()
-    cmd = [sys.executable, "-m", "footlab.server.cli", "serve", "--port", str(port)]
+    cmd = [sys.executable, "-P", "-m", "footlab.server.cli", "serve", "--port", str(port)]
     cmd += ["--lab-workers", str(workers), "--api-workers", "1", "--max-sessions", str(max(cap, workers))]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
@@ -386,6 +386,10 @@ def serve(workers: int, cap: int):
             get(base + "/api/lab/sessions")
             return base, proc
         except OSError:
+            if proc.poll() is not None:
+                raise SystemExit(
+                    f"footlab serve exited with status {proc.returncode}: run {' '.join(cmd)}"
+                ) from None
             time.sleep(0.1)
     proc.terminate()
     raise SystemExit("footlab serve did not start within 60 s")

@@ -65,7 +65,17 @@ def server(url: str | None):
         return
     port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "footlab.server.cli", "serve", "--host", "127.0.0.1", "--port", str(port)],
+        [
+            sys.executable,
+            "-P",
+            "-m",
+            "footlab.server.cli",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+        ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         env=SERVER_ENV,

@@ -336,8 +336,10 @@ def child_command(code: str) -> list[str]:
     first start's compile holds a core for a while, which the lab's workers and the API need
     more (a class may start at once), and one left running after its server stopped was seen
     holding that core."""
+    from footlab.server.labworker import python
+
     prefix = f"import os; os.nice(19); from footlab.server.labworker import die_with_parent; die_with_parent({os.getpid()}); "
-    return [sys.executable, "-c", prefix + code]
+    return python("-c", prefix + code)
 
 
 def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:

@@ -264,6 +264,14 @@ class Load:
 # -- the worker process ----------------------------------------------------------------------
 
 
+def python(*args: str) -> list[str]:
+    """The command that runs this interpreter on ``args`` with ``-P``: the current directory
+    not first on ``sys.path``. ``-m`` and ``-c`` put it there, so a ``mujoco.py`` or
+    ``numpy.py`` of the lecturer's own, in the directory ``footlab serve`` was started from,
+    replaced the real module in the children only: every lab worker exited at its start."""
+    return [sys.executable, "-P", *args]
+
+
 def die_with_parent(parent: int = 0) -> None:
     """Ask Linux to SIGTERM this process when the thread that started it ends (with its
     process, even one killed outright); ``parent``: exit now if that process is gone already."""
@@ -412,15 +420,14 @@ class LabWorkers:
         return [p.pid if p is not None else None for p in self.procs]
 
     def _spawn(self, i: int) -> None:
-        cmd = [
-            sys.executable,
+        cmd = python(
             "-m",
             "footlab.server.labworker",
             "--config",
             json.dumps(asdict(self.configs[i])),
             "--parent",
             str(os.getpid()),
-        ]
+        )
         with self._lock:
             self.procs[i] = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
 

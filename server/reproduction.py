@@ -18,7 +18,6 @@ import fcntl
 import json
 import os
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -30,6 +29,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Resp
 from pydantic import BaseModel, Field
 
 from footlab.reproduce import DEFAULT_OUT, FILES, RESULTS, STATUS
+from footlab.server.labworker import python
 from footlab.server.schemas import ErrorOut
 
 LOCK = ".reproduce.lock"  # flock'd by the running child
@@ -47,7 +47,7 @@ def report_dir() -> Path:
 
 def command(out: Path) -> list[str]:
     """``footlab reproduce --out <out>``, with this interpreter."""
-    return [sys.executable, "-m", "footlab.server.cli", "reproduce", "--out", str(out)]
+    return python("-m", "footlab.server.cli", "reproduce", "--out", str(out))
 
 
 @dataclass(frozen=True)

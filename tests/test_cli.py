@@ -158,14 +158,27 @@ def test_bad_jsonl_line_names_the_line(tmp_path, capsys):
     assert code == 2 and "line 2" in err
 
 
-def test_serve_answers_healthz():
+SHADOWS = ("mujoco", "numpy", "viser")  # modules a lecturer's own folder may hold a file of
+
+
+def shadowing(folder: Path) -> Path:
+    """``folder`` with a ``mujoco.py``, ``numpy.py`` and ``viser.py`` that fail on import."""
+    for name in SHADOWS:
+        (folder / f"{name}.py").write_text(f"raise ImportError('the {name}.py of the current directory')\n")
+    return folder
+
+
+def test_serve_answers_healthz(tmp_path):
     """``--port 0``: the port footlab serve found free is the one it prints and answers on
-    (a port a test picks and footlab binds seconds later could be taken meanwhile)."""
+    (a port a test picks and footlab binds seconds later could be taken meanwhile). Started
+    from a folder with its own ``mujoco.py`` and ``numpy.py``: the lab workers import the
+    real ones (they once took the folder's and exited at their start)."""
     proc = subprocess.Popen(
         [*FOOTLAB, "serve", "--host", "127.0.0.1", "--port", "0"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
+        cwd=shadowing(tmp_path),
     )
     lines: queue.Queue[str] = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stderr], daemon=True)
@@ -191,6 +204,8 @@ def test_serve_answers_healthz():
         assert r.status_code == 200 and r.json() == {"status": "ok"}
         d = httpx.post(f"{base}/api/design", json={"case": "sum"}, timeout=10)
         assert d.status_code == 200 and d.json()["case"] == "sum"
+        lab = httpx.get(f"{base}/api/lab/sessions", timeout=10).json()
+        assert lab["running"] and all(w["running"] for w in lab["workers"]), lab
     finally:
         proc.terminate()
         try:
@@ -238,6 +253,26 @@ def test_the_background_compile_runs_at_low_priority_and_ends_with_the_server(tm
     while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not Path(f"/proc/{pid}").exists(), "the compile's child outlived its server"
+
+
+def test_child_processes_import_the_real_modules_whatever_the_current_directory_holds(tmp_path):
+    """Every child footlab starts (lab workers, the background compile, the reproduction)
+    runs ``labworker.python``'s command: from a folder with its own ``mujoco.py``,
+    ``numpy.py`` and ``viser.py``, ``-m`` and ``-c`` still import the installed ones."""
+    from footlab.server.cli import child_command
+    from footlab.server.labworker import python
+    from footlab.server.reproduction import command
+
+    code = "import mujoco, numpy, viser; print(mujoco.__file__, numpy.__file__, viser.__file__)"
+    for cmd in (python("-c", code), child_command(code)):
+        r = subprocess.run(cmd, cwd=shadowing(tmp_path), capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert all("site-packages" in f and str(tmp_path) not in f for f in r.stdout.split()), r.stdout
+    out = tmp_path / "report"
+    r = subprocess.run(
+        [*command(out)[:-2], "--help"], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 0 and "--out" in r.stdout, r.stderr
 
 
 def test_dying_with_the_parent_is_asked_of_linux_only(monkeypatch):
