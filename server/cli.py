@@ -364,7 +364,7 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
 
 
 def _serve(args: argparse.Namespace) -> None:
-    from footlab.server.serve import ServeSettings, listen_socket, run
+    from footlab.server.serve import WILDCARDS, ServeSettings, listen_socket, run, served_urls
 
     labs = args.lab_workers or cores()
     settings = ServeSettings(
@@ -379,11 +379,14 @@ def _serve(args: argparse.Namespace) -> None:
     if settings.max_sessions < labs:
         raise InputError(f"--max-sessions ({settings.max_sessions}) must be at least --lab-workers ({labs})")
     sock = listen_socket(settings.host, settings.port)
-    host, port = sock.getsockname()[:2]
-    shown = f"[{host}]" if ":" in host else host
-    print(
-        f"footlab serve: http://{shown}:{port}/ (it answers once the lab is up)", file=sys.stderr, flush=True
-    )
+    here, *network = served_urls(settings.host, sock.getsockname()[1])
+    if network:
+        where = f"; from other machines on its network: {', '.join(network)}"
+    elif settings.host in WILDCARDS:
+        where = "; from other machines: this machine's address on their network (in a container: the host's)"
+    else:
+        where = ""
+    print(f"footlab serve: {here} (it answers once the lab is up){where}", file=sys.stderr, flush=True)
     # The designer's compiled kernels, built on the first start after an install and cached
     # on disk by numba after that, so that no request waits for a compile (and the workers
     # load them from the cache): the two-foot cases' here before listening, the other foot

@@ -15,8 +15,10 @@ lesson's setup) do not act again: a callback acts only on what a browser sent.
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import math
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -111,10 +113,33 @@ def _from_browser(event) -> bool:
 
 
 def share_text(url: str) -> str:
-    return (
+    text = (
         f"**Watch this session**, read-only (a projector, other screens): [{url}]({url}) — "
         "everyone who opens it sees what you do here, live."
     )
+    if not reachable(url):
+        text += (
+            " Only this computer can open it (so no QR code): for phones and other screens, open the "
+            "lab at this computer's address on their network (`footlab serve --host 0.0.0.0` prints it)."
+        )
+    return text
+
+
+def reachable(url: str) -> bool:
+    """Whether other machines could open ``url``: not a loopback name (a page opened at
+    127.0.0.1 gets watch links at 127.0.0.1, which a phone would take for itself)."""
+    return not loopback(urlsplit(url).hostname or "")
+
+
+def loopback(host: str) -> bool:
+    """Whether ``host`` names this machine to itself only (another machine's browser opening
+    it reaches its own)."""
+    if host.lower() == "localhost" or host.lower().endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def qr_svg(url: str) -> str:
@@ -207,7 +232,8 @@ class Panels:
             figures = gui.add_checkbox("Left panel", True, hint="force plate, plots, gain map, compare")
             if self.share:
                 gui.add_markdown(share_text(self.share))
-                gui.add_html(qr_svg(self.share))
+                if reachable(self.share):
+                    gui.add_html(qr_svg(self.share))
         with tabs.add_tab("Export"):
             gui.add_markdown(
                 "The last minute of the run: every 20 ms the CoPs (m), torques (N m), body angle (rad), "

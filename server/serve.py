@@ -22,6 +22,7 @@ Hardening of the HTTP server itself (what probing it as an attacker found):
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import logging
@@ -227,6 +228,36 @@ def listen_socket(host: str, port: int) -> socket.socket:
             f"cannot listen on {host}:{port}: {e.strerror or e}; is another server there? give another --port"
         ) from None
     return sock
+
+
+WILDCARDS = ("0.0.0.0", "::", "")  # --host values that listen on every network interface
+CONTAINER_MARK = "/.dockerenv"  # Docker's: this process runs in a container
+
+
+def own_addresses() -> list[str]:
+    """This machine's IPv4 addresses on its networks, as other machines there reach it: the
+    source address of a route to outside (a UDP socket connected, no packet sent) and the
+    host name's addresses, loopback left out. In a container they are the container's, not
+    the host's that browsers reach (none then: the port you published says where)."""
+    if os.path.exists(CONTAINER_MARK):
+        return []
+    found: list[str] = []
+    with contextlib.suppress(OSError), socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.connect(("192.0.2.1", 9))  # TEST-NET-1: any routed address would do
+        found.append(probe.getsockname()[0])
+    with contextlib.suppress(OSError):
+        found += [a[4][0] for a in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET)]
+    return [a for a in dict.fromkeys(found) if not a.startswith("127.") and a != "0.0.0.0"]
+
+
+def served_urls(host: str, port: int) -> list[str]:
+    """The URLs ``footlab serve`` can be opened at: ``host``'s, or for a wildcard host
+    (every interface) this machine's own first and then its network addresses, the ones to
+    give a class (``http://0.0.0.0:8000/`` opens nowhere else)."""
+    if host not in WILDCARDS:
+        return [f"http://{f'[{host}]' if ':' in host else host}:{port}/"]
+    here = "[::1]" if host == "::" else "127.0.0.1"
+    return [f"http://{here}:{port}/", *(f"http://{a}:{port}/" for a in own_addresses())]
 
 
 def _freeze() -> None:

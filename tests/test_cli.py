@@ -217,6 +217,30 @@ def test_serve_answers_healthz(tmp_path):
         proc.stderr.close()
 
 
+def test_a_server_on_every_interface_names_this_machines_addresses(tmp_path, monkeypatch):
+    """``--host 0.0.0.0`` is no address a browser elsewhere can open: ``footlab serve`` prints
+    this machine's own URL first, then its addresses on its networks (each one this machine
+    has: a socket binds to it), and none of them in a container, where they would be the
+    container's. A host given by name or number is printed as given."""
+    from footlab.server import serve
+
+    assert serve.served_urls("127.0.0.1", 8000) == ["http://127.0.0.1:8000/"]
+    assert serve.served_urls("::1", 8000) == ["http://[::1]:8000/"]
+    assert serve.served_urls("10.1.2.3", 80) == ["http://10.1.2.3:80/"]
+    monkeypatch.setattr(serve, "CONTAINER_MARK", str(tmp_path / "no-such-file"))
+    here, *network = serve.served_urls("0.0.0.0", 8000)
+    assert here == "http://127.0.0.1:8000/"
+    for url in network:
+        host = url.removeprefix("http://").removesuffix(":8000/")
+        assert not host.startswith("127."), url
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind((host, 0))  # OSError unless the address is this machine's
+    assert serve.served_urls("::", 8000)[0] == "http://[::1]:8000/"
+    (tmp_path / "dockerenv").touch()
+    monkeypatch.setattr(serve, "CONTAINER_MARK", str(tmp_path / "dockerenv"))
+    assert serve.served_urls("0.0.0.0", 8000) == ["http://127.0.0.1:8000/"]
+
+
 def test_serve_on_a_port_in_use_says_so_at_once():
     """Before any kernel build or lab worker: the port, and what to do."""
     with socket.socket() as taken:

@@ -37,6 +37,7 @@ from footlab.server.labworker import Endpoint, LabNode, WorkerConfig
 from footlab.server.session import SAMPLE_DT
 
 CHROMIUM = Path("/usr/bin/chromium")
+NETWORK_NAME = "lab.test"  # the server as a classroom's machines would name it (RFC 2606's .test)
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 ARGS = [
     "--headless",
@@ -47,6 +48,7 @@ ARGS = [
     "--disable-background-networking",
     "--disable-component-update",
     "--disable-sync",
+    f"--host-resolver-rules=MAP {NETWORK_NAME} 127.0.0.1",  # a name other machines could use, here on loopback
 ]
 SIZES = ((1366, 768), (1920, 1080))
 COLOURS = {"left": (31, 119, 180), "right": (255, 127, 14)}
@@ -286,6 +288,30 @@ def test_a_watch_link_follows_the_session_read_only(lab_app):
     finally:
         watcher.close()
         page.close()
+        wait_for(lambda: not sessions(base)["sessions"], 5)
+
+
+def test_the_watch_link_and_its_qr_code_name_the_address_the_page_was_opened_at(lab_app):
+    """Opened by a name other machines use, the Display tab's watch link is at that name and
+    has its QR code; opened at 127.0.0.1 (which on a phone names the phone), the link says
+    how to get one that works, and has no QR code."""
+    _, base, ctx = lab_app
+    port = base.rsplit(":", 1)[1]
+    for origin, other_machines in ((f"http://{NETWORK_NAME}:{port}", True), (base, False)):
+        page = ctx.new_page()
+        try:
+            page.set_viewport_size({"width": 1366, "height": 768})
+            page.goto(origin + "/lab/")
+            control(page, "Controller case")
+            page.get_by_role("tab", name="Display").click()
+            link = page.locator('a[href*="/lab/watch/"]')
+            link.first.wait_for(timeout=15_000)
+            assert link.first.get_attribute("href").startswith(origin + "/lab/watch/"), origin
+            note = page.get_by_text("Only this computer can open it")
+            assert (note.count() > 0) is not other_machines, origin
+            assert (page.locator("svg.segno").count() == 1) is other_machines, origin
+        finally:
+            page.close()
         wait_for(lambda: not sessions(base)["sessions"], 5)
 
 

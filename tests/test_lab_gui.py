@@ -361,3 +361,29 @@ def test_a_frame_drawn_as_its_tab_closes_is_dropped_without_a_warning(lab, tab):
         assert not [w for w in caught if "closed connection" in str(w.message)], caught
     finally:
         buffer.done = done
+
+
+@pytest.mark.parametrize(
+    "url, other_machines",
+    [
+        ("http://127.0.0.1:8000/lab/watch/0-a-1/", False),
+        ("http://127.8.9.10:8000/lab/watch/0-a-1/", False),
+        ("http://[::1]:8000/lab/watch/0-a-1/", False),
+        ("http://localhost:8000/lab/watch/0-a-1/", False),
+        ("http://LAB.localhost/lab/watch/0-a-1/", False),
+        ("http://192.168.1.10:8000/lab/watch/0-a-1/", True),
+        ("http://[fd00::2]:8000/lab/watch/0-a-1/", True),
+        ("https://lab.example.org/lab/watch/0-a-1/", True),
+        ("http://localhost.example.org/lab/watch/0-a-1/", True),
+    ],
+)
+def test_a_watch_link_only_this_machine_can_open_says_so_and_gets_no_qr_code(url, other_machines):
+    """A page opened at 127.0.0.1 gets watch links at 127.0.0.1: on a phone that names the
+    phone. Such a link says how to get one that works, and its QR code is left out."""
+    from footlab.server.gui import reachable, share_text
+
+    assert reachable(url) is other_machines
+    text = share_text(url)
+    assert f"[{url}]({url})" in text
+    assert ("Only this computer can open it" in text) is not other_machines
+    assert other_machines or "--host 0.0.0.0" in text
