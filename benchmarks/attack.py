@@ -305,7 +305,7 @@ def main() -> int:
     port = sessions.free_port()
     log = work / "server.log"
     env = {**os.environ, "FOOTLAB_REPORT_DIR": str(work / "reproduction")}
-    cmd = [sys.executable, "-P", "-m", "footlab.server.cli", "serve", "--port", str(port)]
+    cmd = [*sessions.SERVE, "--port", str(port)]
     cmd += ["--max-sessions", "4"]
     for flag, n in (("--api-workers", args.api_workers), ("--lab-workers", args.lab_workers)):
         cmd += [flag, str(n)] if n else []

@@ -125,17 +125,7 @@ def server(
     counts = [f"--{k}" for k, v in (("api-workers", api_workers), ("lab-workers", lab_workers)) if v]
     values = [str(v) for v in (api_workers, lab_workers) if v]
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-P",
-            "-m",
-            "footlab.server.cli",
-            "serve",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-        ]
+        [*sessions.SERVE, "--host", "127.0.0.1", "--port", str(port)]
         + ["--max-sessions", str(max(max_sessions, 2))]
         + [x for pair in zip(counts, values, strict=True) for x in pair],
         stdout=subprocess.DEVNULL,

@@ -374,10 +374,13 @@ def sweep(
     return results
 
 
+SERVE = [sys.executable, "-P", "-m", "footlab.server.cli", "serve"]  # -P: not this folder's mujoco.py
+
+
 def serve(workers: int, cap: int):
     """(base URL, the server process) of ``footlab serve`` with ``workers`` lab workers."""
     port = free_port()
-    cmd = [sys.executable, "-P", "-m", "footlab.server.cli", "serve", "--port", str(port)]
+    cmd = [*SERVE, "--port", str(port)]
     cmd += ["--lab-workers", str(workers), "--api-workers", "1", "--max-sessions", str(max(cap, workers))]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
