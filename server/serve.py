@@ -22,7 +22,6 @@ Hardening of the HTTP server itself (what probing it as an attacker found):
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import json
 import logging
@@ -235,19 +234,20 @@ CONTAINER_MARK = "/.dockerenv"  # Docker's: this process runs in a container
 
 
 def own_addresses() -> list[str]:
-    """This machine's IPv4 addresses on its networks, as other machines there reach it: the
-    source address of a route to outside (a UDP socket connected, no packet sent) and the
-    host name's addresses, loopback left out. In a container they are the container's, not
-    the host's that browsers reach (none then: the port you published says where)."""
+    """This machine's IPv4 address on its network, as other machines there reach it: the
+    source address of its route to outside (a UDP socket connected: no packet is sent, and
+    no name looked up, which could wait seconds for a DNS server). None without a route,
+    and none in a container, where it would be the container's, not the host's that
+    browsers reach (the port you published says where)."""
     if os.path.exists(CONTAINER_MARK):
         return []
-    found: list[str] = []
-    with contextlib.suppress(OSError), socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.connect(("192.0.2.1", 9))  # TEST-NET-1: any routed address would do
-        found.append(probe.getsockname()[0])
-    with contextlib.suppress(OSError):
-        found += [a[4][0] for a in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET)]
-    return [a for a in dict.fromkeys(found) if not a.startswith("127.") and a != "0.0.0.0"]
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.connect(("192.0.2.1", 9))  # TEST-NET-1: any address reached by the default route
+            address = probe.getsockname()[0]
+    except OSError:  # no route: no network, or one this machine is not routed on
+        return []
+    return [] if address.startswith("127.") or address == "0.0.0.0" else [address]
 
 
 def served_urls(host: str, port: int) -> list[str]:

@@ -219,9 +219,9 @@ def test_serve_answers_healthz(tmp_path):
 
 def test_a_server_on_every_interface_names_this_machines_addresses(tmp_path, monkeypatch):
     """``--host 0.0.0.0`` is no address a browser elsewhere can open: ``footlab serve`` prints
-    this machine's own URL first, then its addresses on its networks (each one this machine
-    has: a socket binds to it), and none of them in a container, where they would be the
-    container's. A host given by name or number is printed as given."""
+    this machine's own URL first, then its address on its network (one this machine has: a
+    socket binds to it), and none in a container, where it would be the container's. A host
+    given by name or number is printed as given."""
     from footlab.server import serve
 
     assert serve.served_urls("127.0.0.1", 8000) == ["http://127.0.0.1:8000/"]
