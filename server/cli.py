@@ -383,7 +383,7 @@ def _serve(args: argparse.Namespace) -> None:
     if network:
         where = f"; from other machines on its network: {', '.join(network)}"
     elif settings.host in WILDCARDS:
-        where = "; from other machines: this machine's address on their network (`ip addr`; in a container: the host's)"
+        where = "; from other machines: this machine's address on their network (ip addr shows it; in a container, the host's)"
     else:
         where = ""
     print(f"footlab serve: {here} (it answers once the lab is up){where}", file=sys.stderr, flush=True)

@@ -233,31 +233,32 @@ WILDCARDS = ("0.0.0.0", "::", "")  # --host values that listen on every network 
 CONTAINER_MARK = "/.dockerenv"  # Docker's: this process runs in a container
 
 
-def own_addresses() -> list[str]:
+def network_address() -> str | None:
     """This machine's IPv4 address on its network, as other machines there reach it: the
     source address of its route to outside (a UDP socket connected: no packet is sent, and
     no name looked up, which could wait seconds for a DNS server). None without a route,
-    and none in a container, where it would be the container's, not the host's that
-    browsers reach (the port you published says where)."""
+    and in a container, where it would be the container's, not the host's that browsers
+    reach (the port you published says where)."""
     if os.path.exists(CONTAINER_MARK):
-        return []
+        return None
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
             probe.connect(("192.0.2.1", 9))  # TEST-NET-1: any address reached by the default route
             address = probe.getsockname()[0]
     except OSError:  # no route: no network, or one this machine is not routed on
-        return []
-    return [] if address.startswith("127.") or address == "0.0.0.0" else [address]
+        return None
+    return None if address.startswith("127.") or address == "0.0.0.0" else address
 
 
 def served_urls(host: str, port: int) -> list[str]:
     """The URLs ``footlab serve`` can be opened at: ``host``'s, or for a wildcard host
-    (every interface) this machine's own first and then its network addresses, the ones to
-    give a class (``http://0.0.0.0:8000/`` opens nowhere else)."""
+    (every interface) this machine's own and then its network address, the one to give a
+    class (``http://0.0.0.0:8000/`` opens nowhere else)."""
     if host not in WILDCARDS:
         return [f"http://{f'[{host}]' if ':' in host else host}:{port}/"]
     here = "[::1]" if host == "::" else "127.0.0.1"
-    return [f"http://{here}:{port}/", *(f"http://{a}:{port}/" for a in own_addresses())]
+    address = network_address()
+    return [f"http://{here}:{port}/", *([f"http://{address}:{port}/"] if address else [])]
 
 
 def _freeze() -> None:
