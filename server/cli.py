@@ -364,7 +364,7 @@ def _prepare_timed(what: str, feet: list[int], child: bool = False) -> None:
 
 
 def _serve(args: argparse.Namespace) -> None:
-    from footlab.server.serve import WILDCARDS, ServeSettings, listen_socket, run, served_urls
+    from footlab.server.serve import ServeSettings, every_interface, listen_socket, run, served_urls
 
     labs = args.lab_workers or cores()
     settings = ServeSettings(
@@ -382,8 +382,8 @@ def _serve(args: argparse.Namespace) -> None:
     here, *network = served_urls(settings.host, sock.getsockname()[1])
     if network:
         where = f"; from other machines on its network: {', '.join(network)}"
-    elif settings.host in WILDCARDS:
-        where = "; from other machines: this machine's address on their network (ip addr shows it; in a container, the host's)"
+    elif every_interface(settings.host):
+        where = "; from other machines: this machine's address on their network (ip addr or ifconfig shows it; in a container, the host's)"
     else:
         where = ""
     print(f"footlab serve: {here} (it answers once the lab is up){where}", file=sys.stderr, flush=True)

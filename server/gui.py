@@ -132,14 +132,18 @@ def reachable(url: str) -> bool:
 
 
 def loopback(host: str) -> bool:
-    """Whether ``host`` names this machine to itself only (another machine's browser opening
-    it reaches its own)."""
-    if host.lower() == "localhost" or host.lower().endswith(".localhost"):
+    """Whether ``host`` (as ``urlsplit`` gives it: lower case, no brackets) names no machine
+    another browser could reach: this one to itself (127.x, ::1, ::ffff:127.x, localhost) or
+    none (0.0.0.0, ::)."""
+    host = host.rstrip(".")
+    if host == "localhost" or host.endswith(".localhost"):
         return True
     try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
+        ip = ipaddress.ip_address(host)
+    except ValueError:  # a name
         return False
+    mapped = getattr(ip, "ipv4_mapped", None)  # ::ffff:127.0.0.1 is 127.0.0.1
+    return ip.is_loopback or ip.is_unspecified or bool(mapped and mapped.is_loopback)
 
 
 def qr_svg(url: str) -> str:

@@ -23,6 +23,7 @@ Hardening of the HTTP server itself (what probing it as an attacker found):
 from __future__ import annotations
 
 import gc
+import ipaddress
 import json
 import logging
 import os
@@ -229,8 +230,15 @@ def listen_socket(host: str, port: int) -> socket.socket:
     return sock
 
 
-WILDCARDS = ("0.0.0.0", "::", "")  # --host values that listen on every network interface
-CONTAINER_MARK = "/.dockerenv"  # Docker's: this process runs in a container
+CONTAINER_MARKS = ("/.dockerenv", "/run/.containerenv")  # Docker's and Podman's: in a container
+
+
+def every_interface(host: str) -> bool:
+    """Whether ``--host`` listens on every network interface (``0.0.0.0``, ``::``, ``""``)."""
+    try:
+        return host == "" or ipaddress.ip_address(host).is_unspecified
+    except ValueError:  # a name
+        return False
 
 
 def network_address() -> str | None:
@@ -239,7 +247,7 @@ def network_address() -> str | None:
     no name looked up, which could wait seconds for a DNS server). None without a route,
     and in a container, where it would be the container's, not the host's that browsers
     reach (the port you published says where)."""
-    if os.path.exists(CONTAINER_MARK):
+    if any(os.path.exists(mark) for mark in CONTAINER_MARKS):
         return None
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
@@ -254,9 +262,9 @@ def served_urls(host: str, port: int) -> list[str]:
     """The URLs ``footlab serve`` can be opened at: ``host``'s, or for a wildcard host
     (every interface) this machine's own and then its network address, the one to give a
     class (``http://0.0.0.0:8000/`` opens nowhere else)."""
-    if host not in WILDCARDS:
+    if not every_interface(host):
         return [f"http://{f'[{host}]' if ':' in host else host}:{port}/"]
-    here = "[::1]" if host == "::" else "127.0.0.1"
+    here = "[::1]" if ":" in host else "127.0.0.1"
     address = network_address()
     return [f"http://{here}:{port}/", *([f"http://{address}:{port}/"] if address else [])]
 

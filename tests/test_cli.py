@@ -28,7 +28,7 @@ with warnings.catch_warnings():
     from fastapi.testclient import TestClient
 
 _SCRIPT = Path(sys.executable).with_name("footlab")
-FOOTLAB = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "footlab.server.cli"]
+FOOTLAB = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-P", "-m", "footlab.server.cli"]
 
 
 def footlab(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
@@ -227,17 +227,21 @@ def test_a_server_on_every_interface_names_this_machines_addresses(tmp_path, mon
     assert serve.served_urls("127.0.0.1", 8000) == ["http://127.0.0.1:8000/"]
     assert serve.served_urls("::1", 8000) == ["http://[::1]:8000/"]
     assert serve.served_urls("10.1.2.3", 80) == ["http://10.1.2.3:80/"]
-    monkeypatch.setattr(serve, "CONTAINER_MARK", str(tmp_path / "no-such-file"))
-    here, *network = serve.served_urls("0.0.0.0", 8000)
-    assert here == "http://127.0.0.1:8000/"
-    for url in network:
-        host = url.removeprefix("http://").removesuffix(":8000/")
-        assert not host.startswith("127."), url
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind((host, 0))  # OSError unless the address is this machine's
-    assert serve.served_urls("::", 8000)[0] == "http://[::1]:8000/"
-    (tmp_path / "dockerenv").touch()
-    monkeypatch.setattr(serve, "CONTAINER_MARK", str(tmp_path / "dockerenv"))
+    assert serve.served_urls("localhost", 80) == ["http://localhost:80/"]
+    monkeypatch.setattr(serve, "CONTAINER_MARKS", (str(tmp_path / "no-such-file"),))
+    for wildcard in ("0.0.0.0", "", "::", "::0"):
+        here, *network = serve.served_urls(wildcard, 8000)
+        assert here == ("http://[::1]:8000/" if ":" in wildcard else "http://127.0.0.1:8000/"), wildcard
+        assert len(network) <= 1, network
+        for url in network:
+            host = url.removeprefix("http://").removesuffix(":8000/")
+            assert not host.startswith("127."), url
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.bind((host, 0))  # OSError unless the address is this machine's
+    (tmp_path / "containerenv").touch()
+    monkeypatch.setattr(
+        serve, "CONTAINER_MARKS", (str(tmp_path / "no-such-file"), str(tmp_path / "containerenv"))
+    )
     assert serve.served_urls("0.0.0.0", 8000) == ["http://127.0.0.1:8000/"]
 
 
@@ -291,7 +295,8 @@ def test_child_processes_import_the_real_modules_whatever_the_current_directory_
     for cmd in (python("-c", code), child_command(code)):
         r = subprocess.run(cmd, cwd=shadowing(tmp_path), capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stderr
-        assert all("site-packages" in f and str(tmp_path) not in f for f in r.stdout.split()), r.stdout
+        files = r.stdout.split()
+        assert len(files) == 3 and not any(f.startswith(str(tmp_path)) for f in files), r.stdout
     out = tmp_path / "report"
     r = subprocess.run(
         [*command(out)[:-2], "--help"], cwd=tmp_path, capture_output=True, text=True, timeout=60

@@ -307,9 +307,13 @@ def test_the_watch_link_and_its_qr_code_name_the_address_the_page_was_opened_at(
             link = page.locator('a[href*="/lab/watch/"]')
             link.first.wait_for(timeout=15_000)
             assert link.first.get_attribute("href").startswith(origin + "/lab/watch/"), origin
+            page.get_by_role("tab", name="Export").wait_for(timeout=15_000)  # built after the link
             note = page.get_by_text("Only this computer can open it")
             assert (note.count() > 0) is not other_machines, origin
-            assert (page.locator("svg.segno").count() == 1) is other_machines, origin
+            qr = page.locator("svg.segno")
+            if other_machines:
+                qr.first.wait_for(timeout=15_000)
+            assert qr.count() == (1 if other_machines else 0), origin
         finally:
             page.close()
         wait_for(lambda: not sessions(base)["sessions"], 5)
