@@ -127,8 +127,14 @@ def share_text(url: str) -> str:
 
 def reachable(url: str) -> bool:
     """Whether other machines could open ``url``: not a loopback name (a page opened at
-    127.0.0.1 gets watch links at 127.0.0.1, which a phone would take for itself)."""
-    return not loopback(urlsplit(url).hostname or "")
+    127.0.0.1 gets watch links at 127.0.0.1, which a phone would take for itself), and a
+    host at all (the page's origin comes from its request's Host, which a client other than
+    a browser may send as ``[x``: urlsplit raises on it)."""
+    try:
+        host = urlsplit(url).hostname
+    except ValueError:
+        return False
+    return bool(host) and not loopback(host)
 
 
 def loopback(host: str) -> bool:

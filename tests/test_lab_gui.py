@@ -379,6 +379,9 @@ def test_a_frame_drawn_as_its_tab_closes_is_dropped_without_a_warning(lab, tab):
         ("http://[fd00::2]:8000/lab/watch/0-a-1/", True),
         ("https://lab.example.org/lab/watch/0-a-1/", True),
         ("http://localhost.example.org/lab/watch/0-a-1/", True),
+        ("http://[abc/lab/watch/0-a-1/", False),  # a Host no browser sends: urlsplit raises
+        ("http://]x[/lab/watch/0-a-1/", False),
+        ("/lab/watch/0-a-1/", False),  # no origin at all
     ],
 )
 def test_a_watch_link_only_this_machine_can_open_says_so_and_gets_no_qr_code(url, other_machines):
@@ -391,3 +394,21 @@ def test_a_watch_link_only_this_machine_can_open_says_so_and_gets_no_qr_code(url
     assert f"[{url}]({url})" in text
     assert ("Only this computer can open it" in text) is not other_machines
     assert other_machines or "--host 0.0.0.0" in text
+
+
+@pytest.mark.parametrize("host", ["[abc", "]x[", "a:b:c", ""])
+def test_a_page_origin_no_browser_sends_still_gets_its_session(lab, host, caplog, capfd):
+    """The watch link is built from the Host the page's request carried (the proxy passes it
+    to the worker as the session path's origin segment). A client may send any Host: its
+    session still opens, with its link and no QR code where the host is no host."""
+    from footlab.server.connections import origin_segment
+
+    c = LabClient(lab.port, f"{lab.registry.reserve()}/{origin_segment('http', host)}")
+    try:
+        c.widget("Controller case")
+        c.wait(lambda msgs: any("Watch this session" in str(m) for m in msgs), 20)
+        qr = any('class="segno"' in str(m) for m in c.snapshot())
+        assert qr is (host == "a:b:c"), "a QR code only where the host names a machine"
+    finally:
+        c.close()
+    no_traceback(caplog, capfd)
