@@ -49,7 +49,7 @@ import httpx  # noqa: E402
 import numpy as np  # noqa: E402
 import orjson  # noqa: E402
 from design import random_designs  # noqa: E402  (benchmarks/design.py, before sessions drops this folder)
-from sessions import free_port, status_kib  # noqa: E402
+from sessions import SERVE, free_port, status_kib  # noqa: E402
 
 from footlab.sim.model import integrator_plant  # noqa: E402
 
@@ -65,17 +65,7 @@ def server(url: str | None):
         return
     port = free_port()
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-P",
-            "-m",
-            "footlab.server.cli",
-            "serve",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-        ],
+        [*SERVE, "--host", "127.0.0.1", "--port", str(port)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         env=SERVER_ENV,
